@@ -1,0 +1,269 @@
+"""Experiment configuration: one flat, typed dataclass, loaded from YAML with CLI overrides.
+
+Defaults are the paper's settings (Appendix "Experimental Setup"). The algorithm
+preset (``fedora``, ``fed-a``, ...) fills every switch left as ``None``; the
+resolved config, with no ``None`` left, is what every run writes next to its
+results and what the server sends to clients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "centralized", "individual")
+WEIGHTINGS = ("fedora", "dataset-size", "uniform")
+FEDERATED_ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox")
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names the source and the field."""
+
+
+@dataclass
+class ExperimentConfig:
+    # --- experiment ---
+    name: str = "pendulum-fedora"  # run name prefix and summary label
+    task: str = "pendulum"  # key in common.tasks.TASKS
+    algorithm: str = "fedora"  # one of ALGORITHMS
+    seed: int = 0
+
+    # --- clients and their private data ---
+    client_mix: dict[str, int] = field(default_factory=lambda: {"expert": 2, "degraded": 2, "random": 2})
+    transitions_per_client: int = 5000  # |D_i| for every client
+    data_dir: str = ""  # where built datasets are cached; "" = $FEDORA_DATA_DIR or ~/.cache/fedora/datasets
+    partition_dir: str = ""  # a prebuilt partition (client_000.npz ..., manifest.json); "" = build from client_mix
+
+    # --- federation ---
+    rounds: int = 30
+    clients_per_round: int = 6  # |N_t|, sampled uniformly from the N clients each round
+    local_epochs: int = 20  # K = local_epochs * floor(|D_i| / batch_size) local steps
+    round_timeout_s: float = 600.0  # a round closes after this long with whichever replies arrived
+    min_fit_clients: int = 1  # a round with fewer usable replies keeps the previous model
+
+    # --- TD3-BC (Fujimoto & Gu 2021) ---
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    batch_size: int = 256
+    discount: float = 0.99  # gamma
+    tau: float = 0.005  # target-network soft-update rate
+    policy_noise: float = 0.2  # target-policy smoothing noise, times the action bound
+    noise_clip: float = 0.5  # clip of that noise, times the action bound
+    policy_delay: int = 2  # actor and targets update every policy_delay critic steps
+    td3bc_alpha: float = 2.5  # lambda = alpha / mean|Q|
+
+    # --- FEDORA (Rengarajan et al. 2024) and ablation switches; None = as the algorithm defines ---
+    actor_temperature: float = 0.1  # beta in w_i ∝ |D_i| exp(beta J_i) for the actor
+    critic_temperature: float = 0.1  # beta for the critic
+    decay_rate: float = 0.995  # delta: local-loss weight *= delta when J_fed >= J_i
+    weighting: str | None = None  # fedora | dataset-size | uniform
+    federate_critic: bool | None = None  # False: the critic stays local (Fed-A)
+    optimistic_critic: bool | None = None  # target max(local, federated critic)
+    federated_proximal: float | None = None  # alpha_fed on ||pi(s) - pi_fed(s)||^2
+    previous_proximal: float | None = None  # alpha_prev on ||pi(s) - pi_prev(s)||^2
+    local_decay: bool | None = None  # decay the TD3-BC local loss by delta
+    fedprox_mu: float = 1.0  # proximal weight of the fed-ac-prox baseline
+
+    # --- evaluation (reporting only: nothing trains from the environment) ---
+    eval_every: int = 1  # evaluate the federated policy every k rounds
+    eval_episodes: int = 10
+    final_eval_episodes: int = 20
+
+    # --- runtime ---
+    device: str = "cpu"  # cpu | cuda | auto
+    torch_threads: int = 1  # per client process; 2 clients share this 2-core machine
+    parallel_clients: int = 2  # simulation: clients trained at the same time
+    output_dir: str = "runs"
+
+    @property
+    def federated(self) -> bool:
+        return self.algorithm in FEDERATED_ALGORITHMS
+
+    @property
+    def num_clients(self) -> int:
+        return sum(self.client_mix.values())
+
+
+ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
+    "fedora": dict(weighting="fedora", federate_critic=True, optimistic_critic=True,
+                   federated_proximal=1.0, previous_proximal=1.0, local_decay=True),
+    "fed-a": dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
+                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+    "fed-ac": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
+                   federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+    "fed-ac-prox": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
+                        federated_proximal="fedprox_mu", previous_proximal=0.0, local_decay=False),
+    "centralized": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
+                        federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+    "individual": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
+                       federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+}
+
+
+def field_names() -> list[str]:
+    return [f.name for f in fields(ExperimentConfig)]
+
+
+def _field_types() -> dict[str, Any]:
+    return typing.get_type_hints(ExperimentConfig)
+
+
+def _coerce(name: str, value: Any, source: str) -> Any:
+    """Convert a YAML/CLI value to the field's declared type, or raise naming the field."""
+    declared = _field_types()[name]
+    origin = typing.get_origin(declared)
+    args = [a for a in typing.get_args(declared) if a is not type(None)]
+    if value is None:
+        if type(None) in typing.get_args(declared):
+            return None
+        raise ConfigError(f"{source}: field '{name}' may not be null")
+    target = args[0] if origin in (typing.Union, types.UnionType) else declared
+    try:
+        if target is bool:
+            if isinstance(value, str) and value.lower() in ("true", "false"):
+                return value.lower() == "true"
+            if not isinstance(value, bool):
+                raise TypeError
+            return value
+        if target in (int, float):
+            if isinstance(value, bool):
+                raise TypeError
+            converted = target(value)
+            if target is int and float(value) != converted:
+                raise TypeError
+            return converted
+        if target is str:
+            return str(value)
+        if typing.get_origin(target) is tuple:
+            if isinstance(value, str):
+                value = [int(part) for part in value.replace("x", ",").split(",") if part.strip()]
+            return tuple(int(v) for v in value)
+        if typing.get_origin(target) is dict:
+            if isinstance(value, str):
+                value = yaml.safe_load(value)
+            if not isinstance(value, dict):
+                raise TypeError
+            return {str(k): int(v) for k, v in value.items()}
+    except (TypeError, ValueError):
+        raise ConfigError(f"{source}: field '{name}' = {value!r} is not a valid {declared}") from None
+    raise ConfigError(f"{source}: field '{name}' has an unsupported type {declared}")
+
+
+def _check_known(keys: typing.Iterable[str], source: str) -> None:
+    valid = field_names()
+    unknown = sorted(set(keys) - set(valid))
+    if unknown:
+        raise ConfigError(f"{source}: unknown field(s) {', '.join(unknown)}; valid fields: {', '.join(valid)}")
+
+
+def parse_overrides(overrides: list[str]) -> dict[str, Any]:
+    """``["rounds=3", "client_mix={expert: 2}"]`` -> dict, values parsed as YAML scalars."""
+    parsed: dict[str, Any] = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        parsed[key.strip().replace("-", "_")] = yaml.safe_load(raw) if raw.strip() else ""
+    return parsed
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Defaults <- YAML file <- ``--set`` overrides, then resolved and validated."""
+    values: dict[str, Any] = {}
+    if path is not None:
+        values.update(_read_yaml(Path(path)))
+    source = str(path) if path is not None else "defaults"
+    _check_known(values, source)
+    coerced = {k: _coerce(k, v, source) for k, v in values.items()}
+    override_values = parse_overrides(overrides or [])
+    _check_known(override_values, "--set")
+    coerced.update({k: _coerce(k, v, "--set") for k, v in override_values.items()})
+    return resolve(ExperimentConfig(**coerced), source)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        loaded = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, dict):
+        raise ConfigError(f"{path}: expected a mapping of field: value at the top level")
+    return {str(k).replace("-", "_"): v for k, v in loaded.items()}
+
+
+def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfig:
+    """Fill the algorithm's switches and check every field's range."""
+    if config.algorithm not in ALGORITHMS:
+        raise ConfigError(f"{source}: field 'algorithm' = {config.algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+    preset = ALGORITHM_PRESETS[config.algorithm]
+    filled = {}
+    for name, default in preset.items():
+        if getattr(config, name) is None:
+            filled[name] = getattr(config, default) if default == "fedprox_mu" else default
+    config = dataclasses.replace(config, **filled)
+    _validate_ranges(config, source)
+    return config
+
+
+def _validate_ranges(config: ExperimentConfig, source: str) -> None:
+    def require(condition: bool, name: str, expected: str) -> None:
+        if not condition:
+            raise ConfigError(f"{source}: field '{name}' = {getattr(config, name)!r}; expected {expected}")
+
+    require(config.weighting in WEIGHTINGS, "weighting", f"one of {', '.join(WEIGHTINGS)}")
+    require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
+    require(bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
+            "client_mix", "a mapping of level: client count with at least one client")
+    require(1 <= config.clients_per_round <= config.num_clients, "clients_per_round",
+            f"between 1 and the number of clients ({config.num_clients})")
+    require(1 <= config.min_fit_clients <= config.clients_per_round, "min_fit_clients", "between 1 and clients_per_round")
+    for name in ("rounds", "local_epochs", "batch_size", "policy_delay", "eval_every", "transitions_per_client",
+                 "torch_threads", "parallel_clients"):
+        require(getattr(config, name) >= 1, name, "an integer >= 1")
+    require(config.eval_episodes >= 0 and config.final_eval_episodes >= 1, "final_eval_episodes", ">= 1")
+    require(0.0 < config.decay_rate <= 1.0, "decay_rate", "in (0, 1]")
+    require(0.0 <= config.discount < 1.0, "discount", "in [0, 1)")
+    require(0.0 < config.tau <= 1.0, "tau", "in (0, 1]")
+    require(len(config.hidden_sizes) >= 1 and min(config.hidden_sizes) >= 1, "hidden_sizes", "positive layer widths")
+    require(config.round_timeout_s > 0, "round_timeout_s", "> 0")
+    for name in ("actor_lr", "critic_lr"):
+        require(getattr(config, name) > 0, name, "> 0")
+    for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",
+                 "critic_temperature", "policy_noise", "noise_clip"):
+        require(getattr(config, name) >= 0, name, ">= 0")
+
+
+def to_dict(config: ExperimentConfig) -> dict[str, Any]:
+    values = dataclasses.asdict(config)
+    values["hidden_sizes"] = list(config.hidden_sizes)
+    return values
+
+
+def to_yaml(config: ExperimentConfig) -> str:
+    return yaml.safe_dump(to_dict(config), sort_keys=False)
+
+
+def to_json(config: ExperimentConfig) -> str:
+    return json.dumps(to_dict(config))  # key order of client_mix is meaningful: client k's level
+
+
+def from_json(text: str, source: str = "server config") -> ExperimentConfig:
+    """Rebuild the server's resolved config on a client, with the same checks."""
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{source}: not valid JSON ({error})") from None
+    _check_known(values, source)
+    return resolve(ExperimentConfig(**{k: _coerce(k, v, source) for k, v in values.items()}), source)

@@ -1,0 +1,111 @@
+"""Offline transition datasets: the one in-memory type every data source produces.
+
+A client's private dataset D_i is a :class:`TransitionDataset`. On disk it is an
+``.npz`` file with D4RL's key names, so files move freely between the project's
+own builders, D4RL-style HDF5 exports and Minari conversions.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.atomic import write_with
+
+DATASET_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+
+
+class DatasetError(ValueError):
+    """A dataset file is unusable; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class TransitionDataset:
+    """(s, a, r, s', terminal, timeout) rows; ``terminals`` marks true episode ends (d in the TD target),
+    ``timeouts`` marks truncations, which are not terminal for bootstrapping."""
+
+    observations: np.ndarray  # float32 [N, obs_dim]
+    actions: np.ndarray  # float32 [N, act_dim]
+    rewards: np.ndarray  # float32 [N]
+    next_observations: np.ndarray  # float32 [N, obs_dim]
+    terminals: np.ndarray  # float32 [N], 1.0 where the episode terminated
+    timeouts: np.ndarray  # float32 [N], 1.0 where the episode was truncated
+
+    def __len__(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def episode_returns(self) -> np.ndarray:
+        """Return of every episode (a trailing unfinished episode counts as one)."""
+        ends = np.flatnonzero((self.terminals > 0) | (self.timeouts > 0))
+        if len(ends) == 0 or ends[-1] != len(self) - 1:
+            ends = np.append(ends, len(self) - 1)
+        starts = np.concatenate(([0], ends[:-1] + 1))
+        cumulative = np.concatenate(([0.0], np.cumsum(self.rewards, dtype=np.float64)))
+        return cumulative[ends + 1] - cumulative[starts]
+
+    @staticmethod
+    def concatenate(parts: list["TransitionDataset"]) -> "TransitionDataset":
+        return TransitionDataset(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in DATASET_FIELDS})
+
+
+def validate(arrays: dict[str, np.ndarray], source: str) -> TransitionDataset:
+    """Check keys, shapes and finiteness; raise one :class:`DatasetError` naming ``source`` and the field."""
+    for field in DATASET_FIELDS:
+        if field not in arrays:
+            raise DatasetError(f"{source}: missing field '{field}' (expected fields: {', '.join(DATASET_FIELDS)})")
+    n = len(arrays["rewards"])
+    expected_ndim = {"observations": 2, "actions": 2, "next_observations": 2, "rewards": 1, "terminals": 1, "timeouts": 1}
+    for field, ndim in expected_ndim.items():
+        value = np.asarray(arrays[field])
+        if value.ndim != ndim:
+            raise DatasetError(f"{source}: field '{field}' has shape {value.shape}, expected {ndim} dimension(s)")
+        if value.shape[0] != n:
+            raise DatasetError(f"{source}: field '{field}' has {value.shape[0]} rows but 'rewards' has {n}")
+        if not np.issubdtype(value.dtype, np.number) and value.dtype != np.bool_:
+            raise DatasetError(f"{source}: field '{field}' has non-numeric dtype {value.dtype}")
+        if not np.all(np.isfinite(value.astype(np.float64))):
+            raise DatasetError(f"{source}: field '{field}' contains NaN or Inf")
+    if n == 0:
+        raise DatasetError(f"{source}: field 'rewards' is empty; a dataset needs at least one transition")
+    if arrays["observations"].shape[1] != arrays["next_observations"].shape[1]:
+        raise DatasetError(
+            f"{source}: field 'next_observations' has width {arrays['next_observations'].shape[1]}, "
+            f"expected {arrays['observations'].shape[1]} like 'observations'"
+        )
+    return TransitionDataset(
+        observations=np.asarray(arrays["observations"], dtype=np.float32),
+        actions=np.asarray(arrays["actions"], dtype=np.float32),
+        rewards=np.asarray(arrays["rewards"], dtype=np.float32),
+        next_observations=np.asarray(arrays["next_observations"], dtype=np.float32),
+        terminals=np.asarray(arrays["terminals"], dtype=np.float32),
+        timeouts=np.asarray(arrays["timeouts"], dtype=np.float32),
+    )
+
+
+def load_npz(path: str | Path) -> TransitionDataset:
+    """Load and validate a dataset written by :func:`save_npz`."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such dataset file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in archive.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        raise DatasetError(f"{path}: not a readable .npz dataset ({error})") from None
+    return validate(arrays, str(path))
+
+
+def save_npz(dataset: TransitionDataset, path: str | Path) -> None:
+    """Write atomically: a crash half-way leaves no file that later looks valid."""
+    write_with(path, lambda stream: np.savez(stream, **{f: getattr(dataset, f) for f in DATASET_FIELDS}))

@@ -1,0 +1,317 @@
+"""One client's side of FEDORA: K local TD3-BC steps with federated optimism, proximal terms and decay.
+
+Equation numbers refer to the paper (Rengarajan et al., NeurIPS 2024):
+critic target (eq. critic_update) with Q~ = max(Q_i, Q_fed), actor loss (eq.
+actor_loss_update) = decay * L_local + alpha_fed * prox(pi_fed) [+ alpha_prev *
+prox(pi_prev)], and the decay rule of Section "Decaying the Influence of Local Data".
+The same learner, with the switches off, is plain TD3-BC (Fed-A, Fed-AC,
+centralized and individual baselines).
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from common.config import ExperimentConfig
+from common.data import TransitionDataset
+from common.networks import Actor, TwinCritic
+from common.packing import layout_fingerprint, pack, unpack_into
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything both ends must agree on to exchange packed vectors."""
+
+    obs_dim: int
+    action_dim: int
+    max_action: float
+    hidden_sizes: tuple[int, ...]
+
+    def actor(self) -> Actor:
+        return Actor(self.obs_dim, self.action_dim, self.hidden_sizes, self.max_action)
+
+    def critic(self) -> TwinCritic:
+        return TwinCritic(self.obs_dim, self.action_dim, self.hidden_sizes)
+
+    def actor_fingerprint(self) -> str:
+        return layout_fingerprint("actor", self.obs_dim, self.action_dim, self.hidden_sizes, self.actor())
+
+    def critic_fingerprint(self) -> str:
+        return layout_fingerprint("critic", self.obs_dim, self.action_dim, self.hidden_sizes, self.critic())
+
+
+def initial_vectors(spec: ModelSpec, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The server's pi_fed^1 and Q_fed^1."""
+    torch.manual_seed(seed)
+    return pack(spec.actor()), pack(spec.critic())
+
+
+@dataclass(frozen=True)
+class LocalObjective:
+    """The terms of the local update; FEDORA and every baseline are settings of these."""
+
+    optimistic_critic: bool
+    federated_proximal: float  # alpha_fed
+    previous_proximal: float  # alpha_prev
+    local_decay: bool
+    decay_rate: float  # delta
+    td3bc_alpha: float
+    discount: float
+    tau: float
+    policy_noise: float
+    noise_clip: float
+    policy_delay: int
+    batch_size: int
+
+    @classmethod
+    def from_config(cls, config: ExperimentConfig) -> "LocalObjective":
+        return cls(
+            optimistic_critic=bool(config.optimistic_critic),
+            federated_proximal=float(config.federated_proximal or 0.0),
+            previous_proximal=float(config.previous_proximal or 0.0),
+            local_decay=bool(config.local_decay),
+            decay_rate=config.decay_rate,
+            td3bc_alpha=config.td3bc_alpha,
+            discount=config.discount,
+            tau=config.tau,
+            policy_noise=config.policy_noise,
+            noise_clip=config.noise_clip,
+            policy_delay=config.policy_delay,
+            batch_size=config.batch_size,
+        )
+
+
+@dataclass(frozen=True)
+class RoundReport:
+    """What a client sends back after one round (besides nothing else: never data)."""
+
+    actor_vector: np.ndarray
+    critic_vector: np.ndarray
+    policy_value: float  # J_i = E_{s~D_i} Q_i,1(s, pi_i(s)) after training
+    federated_policy_value: float  # J_i^fed = E_{s~D_i} Q_fed,1(s, pi_fed(s)) before training
+    local_decay: float  # weight on L_local for the next round
+    local_steps: int
+    critic_loss: float
+    actor_loss: float
+    bc_loss: float  # mean ||pi(s) - a||^2, how far the policy is from the behaviour data
+
+
+class DeviceDataset:
+    """D_i as one [N, width] tensor on the training device; sampling never leaves the device."""
+
+    def __init__(self, dataset: TransitionDataset, device: torch.device) -> None:
+        self.obs_dim, self.action_dim = dataset.obs_dim, dataset.action_dim
+        rows = np.concatenate(
+            [dataset.observations, dataset.actions, dataset.rewards[:, None],
+             dataset.next_observations, dataset.terminals[:, None]], axis=1
+        )
+        self.rows = torch.as_tensor(rows, dtype=torch.float32, device=device)
+        self.observations = self.rows[:, : self.obs_dim]
+        self.size = int(self.rows.shape[0])
+        self.split = (self.obs_dim, self.action_dim, 1, self.obs_dim, 1)
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
+        """Indices plus (s, a, r, s', done) for a uniform batch with replacement."""
+        indices = torch.randint(self.size, (batch_size,), generator=generator, device=self.rows.device)
+        s, a, r, s2, d = torch.split(self.rows[indices], self.split, dim=1)
+        return indices, s, a, r.squeeze(1), s2, d.squeeze(1)
+
+
+class LocalLearner:
+    """Client i's actor, critic, targets and optimisers, and the state FEDORA keeps across rounds."""
+
+    def __init__(self, spec: ModelSpec, objective: LocalObjective, dataset: TransitionDataset,
+                 actor_lr: float, critic_lr: float, device: torch.device, seed: int) -> None:
+        if dataset.obs_dim != spec.obs_dim or dataset.action_dim != spec.action_dim:
+            raise ValueError(
+                f"dataset has obs_dim={dataset.obs_dim}, action_dim={dataset.action_dim}; "
+                f"the model expects obs_dim={spec.obs_dim}, action_dim={spec.action_dim}"
+            )
+        self.spec, self.objective, self.device = spec, objective, device
+        self.data = DeviceDataset(dataset, device)
+        torch.manual_seed(seed)
+        self.actor = spec.actor().to(device)
+        self.critic = spec.critic().to(device)
+        self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        # Frozen copies of this round's pi_fed, Q_fed and of pi_prev; reloaded in place each round.
+        self.federated_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.federated_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.previous_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr)
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed)
+        self.decay = 1.0  # weight on L_local; multiplied by delta when the federation looks better
+        self.total_steps = 0
+        self.rounds_done = 0
+        self.has_previous_actor = False
+
+    # --- one federation round (Algorithm 1) ---
+
+    def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
+                  local_steps: int) -> RoundReport:
+        """Start from pi_fed (and Q_fed unless the critic stays local), train, measure, decay."""
+        unpack_into(self.federated_actor, federated_actor)
+        unpack_into(self.actor, federated_actor)
+        if federated_critic is not None:
+            unpack_into(self.federated_critic, federated_critic)
+            unpack_into(self.critic, federated_critic)
+        else:  # Fed-A: the critic never leaves the client; Q_fed is simply the local critic
+            self.federated_critic.load_state_dict(self.critic.state_dict())
+        if self.rounds_done == 0:
+            self.target_actor.load_state_dict(self.actor.state_dict())
+            self.target_critic.load_state_dict(self.critic.state_dict())
+        federated_policy_value = self.policy_value(self.federated_actor, self.federated_critic)
+        losses = self.train(local_steps)
+        policy_value = self.policy_value(self.actor, self.critic)
+        if self.objective.local_decay and federated_policy_value >= policy_value:
+            self.decay *= self.objective.decay_rate
+        self.previous_actor.load_state_dict(self.actor.state_dict())
+        self.has_previous_actor = True
+        self.rounds_done += 1
+        return RoundReport(
+            actor_vector=pack(self.actor),
+            critic_vector=pack(self.critic),
+            policy_value=policy_value,
+            federated_policy_value=federated_policy_value,
+            local_decay=self.decay,
+            local_steps=local_steps,
+            **losses,
+        )
+
+    @torch.no_grad()
+    def policy_value(self, actor: Actor, critic: TwinCritic) -> float:
+        """J = mean over all local states of Q_1(s, pi(s))."""
+        states = self.data.observations
+        return float(critic.q1(states, actor(states)).mean())
+
+    # --- K local steps of TD3-BC with FEDORA's terms ---
+
+    def train(self, steps: int) -> dict[str, float]:
+        with torch.no_grad():  # pi_fed and pi_prev are fixed for the round: evaluate them once on D_i
+            states = self.data.observations
+            federated_actions = self.federated_actor(states) if self.objective.federated_proximal > 0 else None
+            previous_actions = (self.previous_actor(states)
+                                if self.has_previous_actor and self.objective.previous_proximal > 0 else None)
+        totals = torch.zeros(3, device=self.device)  # critic loss, actor loss, bc loss
+        actor_updates = 0
+        for _ in range(steps):
+            indices, s, a, r, s2, done = self.data.sample(self.objective.batch_size, self.generator)
+            totals[0] += self.critic_step(s, a, r, s2, done)
+            self.total_steps += 1
+            if self.total_steps % self.objective.policy_delay == 0:
+                actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
+                                                      _rows(previous_actions, indices))
+                totals[1] += actor_loss
+                totals[2] += bc_loss
+                actor_updates += 1
+                self.soft_update_targets()
+        critic_loss, actor_loss, bc_loss = (totals / torch.tensor([max(steps, 1), max(actor_updates, 1),
+                                                                   max(actor_updates, 1)], device=self.device)).tolist()
+        return {"critic_loss": critic_loss, "actor_loss": actor_loss, "bc_loss": bc_loss}
+
+    def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """r + gamma (1 - d) Q~(s', a~), Q~ = max(min target twin, min federated twin) when optimistic."""
+        objective, max_action = self.objective, self.spec.max_action
+        noise = torch.randn(s2.shape[0], self.spec.action_dim, generator=self.generator, device=self.device)
+        noise = (noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip) * max_action
+        next_actions = (self.target_actor(s2) + noise).clamp(-max_action, max_action)
+        next_value = self.target_critic(s2, next_actions).min(dim=0).values
+        if objective.optimistic_critic:
+            next_value = torch.maximum(next_value, self.federated_critic(s2, next_actions).min(dim=0).values)
+        return r + objective.discount * (1.0 - done) * next_value
+
+    def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
+                    done: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            target = self.critic_target(r, s2, done)
+        q = self.critic(s, a)  # [2, batch]
+        loss = ((q - target) ** 2).mean(dim=1).sum()  # mse(Q_1, y) + mse(Q_2, y), as TD3
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_optimizer.step()
+        return loss.detach()
+
+    def actor_loss(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
+                   previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """decay * (-lambda Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
+        + alpha_prev ||pi(s) - pi_prev(s)||^2; squared norms are means over batch and action dims, as TD3-BC."""
+        objective = self.objective
+        actions = self.actor(s)
+        q = self.critic.q1(s, actions)
+        lam = objective.td3bc_alpha / q.abs().mean().detach()
+        bc = F.mse_loss(actions, a)
+        loss = self.decay * (-lam * q.mean() + bc)
+        if objective.federated_proximal > 0 and federated_actions is not None:
+            loss = loss + objective.federated_proximal * F.mse_loss(actions, federated_actions)
+        if objective.previous_proximal > 0 and previous_actions is not None:
+            loss = loss + objective.previous_proximal * F.mse_loss(actions, previous_actions)
+        return loss, bc
+
+    def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
+                   previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        loss, bc = self.actor_loss(s, a, federated_actions, previous_actions)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return loss.detach(), bc.detach()
+
+    @torch.no_grad()
+    def soft_update_targets(self) -> None:
+        tau = self.objective.tau
+        for online, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
+            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+    # --- persistence across rounds (Flower rebuilds the client object for every message) ---
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "previous_actor": self.previous_actor.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "decay": self.decay,
+            "total_steps": self.total_steps,
+            "rounds_done": self.rounds_done,
+            "has_previous_actor": self.has_previous_actor,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("actor", "critic", "target_actor", "target_critic", "previous_actor",
+                     "actor_optimizer", "critic_optimizer"):
+            getattr(self, name).load_state_dict(state[name])
+        self.generator.set_state(state["generator"])
+        self.decay = float(state["decay"])
+        self.total_steps = int(state["total_steps"])
+        self.rounds_done = int(state["rounds_done"])
+        self.has_previous_actor = bool(state["has_previous_actor"])
+
+    def state_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        torch.save(self.state_dict(), buffer)
+        return buffer.getvalue()
+
+    def load_state_bytes(self, payload: bytes) -> None:
+        self.load_state_dict(torch.load(io.BytesIO(payload), map_location=self.device, weights_only=True))
+
+
+def _rows(table: torch.Tensor | None, indices: torch.Tensor) -> torch.Tensor | None:
+    return None if table is None else table[indices]
+
+
+def local_steps_per_round(config: ExperimentConfig, dataset_size: int) -> int:
+    """K = local_epochs * floor(|D_i| / batch); at least one step per epoch for tiny datasets."""
+    return config.local_epochs * max(1, dataset_size // config.batch_size)

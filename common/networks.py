@@ -1,0 +1,79 @@
+"""TD3 actor and twin critic (Fujimoto et al. 2018), 256-256 ReLU as in the paper's appendix."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    width = in_dim
+    for hidden in hidden_sizes:
+        layers += [nn.Linear(width, hidden), nn.ReLU()]
+        width = hidden
+    layers.append(nn.Linear(width, out_dim))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Deterministic policy s -> a, tanh-squashed and scaled to the symmetric action bound."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...], max_action: float) -> None:
+        super().__init__()
+        self.net = mlp(obs_dim, hidden_sizes, action_dim)
+        self.max_action = max_action
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.max_action * torch.tanh(self.net(observations))
+
+
+class EnsembleLinear(nn.Module):
+    """``members`` independent linear layers evaluated with one batched matmul."""
+
+    def __init__(self, members: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(members, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_dim))
+        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default initialisation, per member
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        # inputs: [members, batch, in_dim] -> [members, batch, out_dim]
+        return torch.baddbmm(self.bias, inputs, self.weight)
+
+
+class TwinCritic(nn.Module):
+    """Q_1, Q_2: (s, a) -> R, two independent MLPs held as one ensemble so both run in one pass."""
+
+    members = 2
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...]) -> None:
+        super().__init__()
+        widths = (obs_dim + action_dim, *hidden_sizes, 1)
+        self.layers = nn.ModuleList(EnsembleLinear(self.members, a, b) for a, b in zip(widths[:-1], widths[1:]))
+
+    def forward(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Both heads: [2, batch]."""
+        x = torch.cat([observations, actions], dim=-1).expand(self.members, -1, -1)
+        return ensemble_forward(list(self.layers), x)
+
+    def q1(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Only Q_1 (the head TD3 uses for the actor loss and FEDORA for J_i): [batch]."""
+        x = torch.cat([observations, actions], dim=-1)
+        for index, layer in enumerate(self.layers):
+            x = torch.addmm(layer.bias[0], x, layer.weight[0])
+            if index < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x.squeeze(-1)
+
+
+def ensemble_forward(layers: list[EnsembleLinear], x: torch.Tensor) -> torch.Tensor:
+    for index, layer in enumerate(layers):
+        x = layer(x)
+        if index < len(layers) - 1:
+            x = torch.relu(x)
+    return x.squeeze(-1)

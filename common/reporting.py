@@ -1,0 +1,236 @@
+"""Everything a run leaves in its run directory: metrics.csv, TensorBoard events, plots, summary, policy export."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.aggregation import weight_entropy
+from common.atomic import atomic_open, write_json, write_with
+from common.config import ExperimentConfig, to_yaml
+from common.networks import Actor
+
+
+@dataclass(frozen=True)
+class ClientRound:
+    """One client's reply in one round, as the server saw it."""
+
+    name: str
+    dataset_size: int
+    policy_value: float  # J_i
+    federated_policy_value: float  # J_fed
+    local_decay: float
+    critic_loss: float
+    actor_loss: float
+    bc_loss: float
+    actor_weight: float  # w_i for the actor
+    critic_weight: float  # w_i for the critic
+
+
+ROUND_COLUMNS = ("round", "server_return", "server_return_std", "normalized_score", "success_rate", "collision_rate",
+                 "clients_used", "clients_dropped", "dropped_clients", "weight_entropy", "max_weight",
+                 "max_weight_client", "round_wall_s", "elapsed_s")
+CLIENT_FIELDS = ("policy_value", "federated_policy_value", "actor_weight", "critic_weight", "local_decay",
+                 "critic_loss", "actor_loss", "bc_loss")
+
+
+def write_resolved_config(run_dir: Path, config: ExperimentConfig) -> Path:
+    path = run_dir / "config.yaml"
+    with atomic_open(path, "w") as stream:
+        stream.write(to_yaml(config))
+    return path
+
+
+class RunRecorder:
+    """Collects one row per round and keeps every output file current (each written atomically)."""
+
+    def __init__(self, run_dir: Path, config: ExperimentConfig, references: tuple[float, float],
+                 client_levels: dict[str, str] | None = None, resume_after: int = 0) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.run_dir, self.config, self.references = run_dir, config, references
+        self.client_levels = client_levels or {}
+        # A resumed run keeps the rows of the rounds its checkpoint covers, and only those.
+        self.rows: list[dict[str, Any]] = [row for row in read_metrics(run_dir / "metrics.csv")
+                                           if row["round"] <= resume_after]
+        self.started = time.monotonic()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
+
+    def record_round(self, server_round: int, clients: list[ClientRound], dropped: list[str],
+                     evaluation: dict[str, float] | None, round_wall_s: float) -> str:
+        """Store the round and return its one-line progress summary."""
+        row: dict[str, Any] = {"round": server_round, "clients_used": len(clients), "clients_dropped": len(dropped),
+                               "dropped_clients": " ".join(dropped), "round_wall_s": round(round_wall_s, 3),
+                               "elapsed_s": round(time.monotonic() - self.started, 3)}
+        if evaluation is not None:
+            row.update(server_return=evaluation["mean_return"], server_return_std=evaluation["std_return"],
+                       normalized_score=self.normalized(evaluation["mean_return"]),
+                       success_rate=evaluation["success_rate"], collision_rate=evaluation["collision_rate"])
+        if clients:
+            weights = np.array([c.actor_weight for c in clients])
+            best = int(weights.argmax())
+            row.update(weight_entropy=weight_entropy(weights), max_weight=float(weights[best]),
+                       max_weight_client=clients[best].name)
+        for client in clients:
+            for name in CLIENT_FIELDS:
+                row[f"{name}/{client.name}"] = getattr(client, name)
+        self.rows.append(row)
+        self._write_tensorboard(row)
+        self._write_csv()
+        return self.progress_line(row)
+
+    def normalized(self, episode_return: float) -> float:
+        random_return, expert_return = self.references
+        return 100.0 * (episode_return - random_return) / (expert_return - random_return)
+
+    def progress_line(self, row: dict[str, Any]) -> str:
+        parts = [f"round {row['round']:>3}/{self.config.rounds}"]
+        if "server_return" in row:
+            parts.append(f"return {row['server_return']:9.2f}  score {row['normalized_score']:6.1f}")
+            if self.config.task == "turtlebot":
+                parts.append(f"success {row['success_rate']:4.0%}  collision {row['collision_rate']:4.0%}")
+        if "max_weight" in row:
+            level = self.client_levels.get(row["max_weight_client"])
+            who = f"{row['max_weight_client']}" + (f" [{level}]" if level else "")
+            parts.append(f"w_max {row['max_weight']:.2f} {who}  H(w) {row['weight_entropy']:.2f}")
+        parts.append(f"clients {row['clients_used']}" + (f" (-{row['clients_dropped']})" if row["clients_dropped"] else ""))
+        parts.append(f"{row['round_wall_s']:.1f}s")
+        return " | ".join(parts)
+
+    def _write_tensorboard(self, row: dict[str, Any]) -> None:
+        for key, value in row.items():
+            if key != "round" and isinstance(value, (int, float)) and math.isfinite(value):
+                self.tensorboard.add_scalar(key, value, row["round"])
+        self.tensorboard.flush()
+
+    def _write_csv(self) -> None:
+        client_columns = sorted({key for row in self.rows for key in row if "/" in key})
+        columns = [*ROUND_COLUMNS, *client_columns]
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        with atomic_open(self.run_dir / "metrics.csv", "w") as stream:
+            stream.write(buffer.getvalue())
+
+    def finish(self, final_evaluation: dict[str, float], final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        summary = {
+            "config_name": self.config.name,
+            "task": self.config.task,
+            "algorithm": self.config.algorithm,
+            "seed": self.config.seed,
+            "rounds": final_round,
+            "final_return": final_evaluation["mean_return"],
+            "final_return_std": final_evaluation["std_return"],
+            "final_normalized_score": self.normalized(final_evaluation["mean_return"]),
+            "final_success_rate": final_evaluation["success_rate"],
+            "final_collision_rate": final_evaluation["collision_rate"],
+            "final_eval_episodes": self.config.final_eval_episodes,
+            "reference_returns": {"random": self.references[0], "expert": self.references[1]},
+            "wall_time_s": time.monotonic() - self.started,
+            "run_dir": str(self.run_dir),
+            **(extra or {}),
+        }
+        write_json(self.run_dir / "summary.json", summary)
+        self.plot()
+        self.tensorboard.close()
+        return summary
+
+    def plot(self) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        evaluated = [r for r in self.rows if "server_return" in r]
+        figure, axis = plt.subplots(figsize=(6, 4))
+        axis.plot([r["round"] for r in evaluated], [r["normalized_score"] for r in evaluated], marker=".")
+        axis.set(xlabel="round", ylabel="normalized score of the federated policy",
+                 title=f"{self.config.task}: {self.config.algorithm}")
+        axis.grid(alpha=0.3)
+        self._save_figure(figure, "server_return.png")
+
+        names = sorted({key.split("/", 1)[1] for r in self.rows for key in r if key.startswith("actor_weight/")})
+        figure, axis = plt.subplots(figsize=(6, 4))
+        for name in names:
+            points = [(r["round"], r[f"actor_weight/{name}"]) for r in self.rows if f"actor_weight/{name}" in r]
+            label = f"{name} [{self.client_levels[name]}]" if name in self.client_levels else name
+            axis.plot(*zip(*points), marker=".", label=label)
+        axis.set(xlabel="round", ylabel="actor weight $w_i$", title="client weights per round")
+        axis.grid(alpha=0.3)
+        if names:
+            axis.legend(fontsize="x-small", ncol=2)
+        self._save_figure(figure, "client_weights.png")
+
+    def _save_figure(self, figure: Any, name: str) -> None:
+        import matplotlib.pyplot as plt
+
+        figure.tight_layout()
+        write_with(self.run_dir / name, lambda stream: figure.savefig(stream, format="png", dpi=120))
+        plt.close(figure)
+
+
+def read_metrics(path: Path) -> list[dict[str, Any]]:
+    """Rows of an existing metrics.csv (numbers parsed), so a resumed run appends instead of starting over."""
+    if not path.is_file():
+        return []
+
+    def parse(value: str) -> Any:
+        try:
+            return int(value)
+        except ValueError:
+            try:
+                return float(value)
+            except ValueError:
+                return value
+
+    with path.open(newline="") as stream:
+        return [{k: parse(v) for k, v in row.items() if v != ""} for row in csv.DictReader(stream)]
+
+
+def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, critic_vector: np.ndarray,
+                    fingerprints: tuple[str, str]) -> Path:
+    """The federated actor and critic after ``server_round``; overwritten atomically each round."""
+    path = run_dir / "checkpoints" / "latest.pt"
+    payload = {"round": server_round, "actor": torch.from_numpy(actor_vector.copy()),
+               "critic": torch.from_numpy(critic_vector.copy()), "actor_fingerprint": fingerprints[0],
+               "critic_fingerprint": fingerprints[1]}
+    write_with(path, lambda stream: torch.save(payload, stream))
+    return path
+
+
+def export_policy(run_dir: Path, actor: Actor) -> Path:
+    """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see README)."""
+    linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
+    arrays = {"max_action": np.array(actor.max_action, dtype=np.float32)}
+    for index, layer in enumerate(linear_layers):
+        arrays[f"W{index}"] = layer.weight.detach().cpu().numpy().T.copy()
+        arrays[f"b{index}"] = layer.bias.detach().cpu().numpy().copy()
+    path = run_dir / "policy.npz"
+    write_with(path, lambda stream: np.savez(stream, **arrays))
+    return path
+
+
+def numpy_policy(path: Path):
+    """The README's loader: ReLU MLP + tanh * max_action, numpy only."""
+    weights = np.load(path)
+    layers = sum(1 for key in weights.files if key.startswith("W"))
+
+    def act(observation: np.ndarray) -> np.ndarray:
+        x = np.asarray(observation, dtype=np.float32)
+        for i in range(layers):
+            x = x @ weights[f"W{i}"] + weights[f"b{i}"]
+            x = np.maximum(x, 0) if i < layers - 1 else np.tanh(x) * weights["max_action"]
+        return x
+
+    return act
+

@@ -1,0 +1,14 @@
+"""Device selection shared by clients, the server's evaluator and the benchmark."""
+
+from __future__ import annotations
+
+import torch
+
+
+def training_device(requested: str) -> torch.device:
+    """``auto`` takes CUDA when present; asking for ``cuda`` without one is an error, not a silent fallback."""
+    if requested == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if requested == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("config field 'device' = 'cuda' but no CUDA device is available; use 'cpu' or 'auto'")
+    return torch.device(requested)

@@ -1,0 +1,107 @@
+"""Flower ClientApp: one FEDORA client holding its private dataset.
+
+The client learns everything about the experiment from the server's fit config;
+from its SuperNode it takes only where its data lives (``node_config``):
+``dataset-path`` (an ``.npz`` file) or ``partition-id`` (simulation: an index
+into the server's partition directory), plus ``client-name`` and optionally
+``state-dir`` (a directory on the client's own disk that keeps its FEDORA
+state across SuperNode restarts).
+"""
+
+from __future__ import annotations
+
+import logging
+import zlib
+from pathlib import Path
+
+import numpy as np
+import torch
+from flwr.client import ClientApp, NumPyClient
+from flwr.common import ConfigRecord, Context
+
+from common.atomic import write_with
+from common.config import ExperimentConfig, from_json
+from common.data import TransitionDataset, load_npz
+from common.fedora import LocalLearner, LocalObjective, ModelSpec, local_steps_per_round
+from common.tasks import client_dataset_path, partition_dir
+from common.torch_runtime import training_device
+
+STATE_KEY = "fedora"
+log = logging.getLogger("fedora.client")
+
+
+class FedoraClient(NumPyClient):
+    """Rebuilt for every message: its learner state lives in ``Context.state`` (and ``state-dir``)."""
+
+    def __init__(self, context: Context) -> None:
+        self.context = context
+        self.node_config = dict(context.node_config)
+        self.name = str(self.node_config.get("client-name") or f"client-{self.node_config.get('partition-id', 0):03}")
+
+    def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
+        experiment = from_json(str(config["experiment"]))
+        dataset = self.load_dataset(experiment)
+        learner = self.restore_learner(experiment, dataset, float(config["max-action"]))
+        expected = (learner.spec.actor_fingerprint(), learner.spec.critic_fingerprint())
+        if (config["actor-fingerprint"], config["critic-fingerprint"]) != expected:
+            raise ValueError(f"{self.name}: server model layout {config['actor-fingerprint']}, "
+                             f"{config['critic-fingerprint']} does not match this client's {expected}")
+        federated_critic = parameters[1] if experiment.federate_critic else None
+        report = learner.run_round(parameters[0], federated_critic, local_steps_per_round(experiment, len(dataset)))
+        self.save_learner(learner)
+        metrics = {
+            "client-name": self.name,
+            "policy-value": report.policy_value,
+            "federated-policy-value": report.federated_policy_value,
+            "local-decay": report.local_decay,
+            "local-steps": report.local_steps,
+            "critic-loss": report.critic_loss,
+            "actor-loss": report.actor_loss,
+            "bc-loss": report.bc_loss,
+            "actor-fingerprint": expected[0],
+            "critic-fingerprint": expected[1],
+        }
+        return [report.actor_vector, report.critic_vector], len(dataset), metrics
+
+    def load_dataset(self, experiment: ExperimentConfig) -> TransitionDataset:
+        if "dataset-path" in self.node_config and self.node_config["dataset-path"]:
+            return load_npz(Path(str(self.node_config["dataset-path"])).expanduser())
+        return load_npz(client_dataset_path(partition_dir(experiment), int(self.node_config["partition-id"])))
+
+    def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float) -> LocalLearner:
+        torch.set_num_threads(experiment.torch_threads)
+        spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
+        seed = experiment.seed * 1_000_003 + zlib.crc32(self.name.encode()) % 1_000_003
+        learner = LocalLearner(spec, LocalObjective.from_config(experiment), dataset, experiment.actor_lr,
+                               experiment.critic_lr, training_device(experiment.device), seed)
+        saved = self.saved_state()
+        if saved is not None:
+            learner.load_state_bytes(saved)
+        return learner
+
+    def saved_state(self) -> bytes | None:
+        if STATE_KEY in self.context.state.config_records:
+            return bytes(self.context.state.config_records[STATE_KEY]["learner"])
+        path = self.state_path()
+        if path is not None and path.is_file():
+            log.info("%s: resuming FEDORA state from %s", self.name, path)
+            return path.read_bytes()
+        return None
+
+    def save_learner(self, learner: LocalLearner) -> None:
+        payload = learner.state_bytes()
+        self.context.state.config_records[STATE_KEY] = ConfigRecord({"learner": payload})
+        path = self.state_path()
+        if path is not None:
+            write_with(path, lambda stream: stream.write(payload))
+
+    def state_path(self) -> Path | None:
+        state_dir = self.node_config.get("state-dir")
+        return Path(str(state_dir)).expanduser() / f"{self.name}.pt" if state_dir else None
+
+
+def client_fn(context: Context):
+    return FedoraClient(context).to_client()
+
+
+app = ClientApp(client_fn=client_fn)

@@ -1,0 +1,62 @@
+"""Flower ServerApp: builds the FEDORA strategy from the run config.
+
+Run-config keys (pyproject ``[tool.flwr.app.config]``): ``config-file`` (a
+resolved experiment YAML; empty = the embedded default), ``overrides``
+(``key=value`` pairs separated by ``;``) and ``run-dir`` (where outputs go;
+empty = a new directory under the config's ``output_dir``). If ``run-dir``
+holds a checkpoint, the run resumes after its last completed round.
+"""
+
+from __future__ import annotations
+
+from logging import INFO
+from pathlib import Path
+
+from flwr.common import Context
+from flwr.common.logger import log
+from flwr.server import ServerApp, ServerAppComponents, ServerConfig
+
+from common.config import ConfigError, ExperimentConfig, load_config
+from common.federation import FederatedServer, load_checkpoint
+from common.fedora import initial_vectors
+from common.reporting import RunRecorder, write_resolved_config
+from common.runs import client_levels_by_name, new_run_dir
+from common.tasks import get_task, model_spec, reference_returns
+from fedora_server.strategy import FedoraStrategy
+
+
+def experiment_from_run_config(run_config: dict) -> ExperimentConfig:
+    config_file = str(run_config.get("config-file", "") or "") or None
+    overrides = [item for item in str(run_config.get("overrides", "") or "").split(";") if item.strip()]
+    return load_config(config_file, overrides)
+
+
+def server_fn(context: Context) -> ServerAppComponents:
+    config = experiment_from_run_config(dict(context.run_config))
+    if not config.federated:
+        raise ConfigError(f"algorithm {config.algorithm!r} does not federate; run it with `fedora run` (no Flower)")
+    run_dir = Path(str(context.run_config.get("run-dir", "") or "")) if context.run_config.get("run-dir") else new_run_dir(config)
+    write_resolved_config(run_dir, config)
+    task = get_task(config.task)
+    spec = model_spec(task, config)
+    actor_vector, critic_vector = initial_vectors(spec, config.seed)
+    completed = 0
+    checkpoint = run_dir / "checkpoints" / "latest.pt"
+    if checkpoint.is_file():
+        completed, actor_vector, critic_vector, fingerprints = load_checkpoint(checkpoint)
+        if fingerprints != (spec.actor_fingerprint(), spec.critic_fingerprint()):
+            raise ConfigError(f"{checkpoint}: checkpoint is for model layout {fingerprints}, not this config's")
+        log(INFO, "resuming %s after round %d of %d", run_dir, completed, config.rounds)
+    recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
+                           resume_after=completed)
+    server = FederatedServer(config, task, spec, recorder, actor_vector, critic_vector)
+    log(INFO, "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds", run_dir, config.task,
+        config.algorithm, config.num_clients, config.clients_per_round, config.rounds)
+    remaining = max(config.rounds - completed, 0)
+    return ServerAppComponents(
+        strategy=FedoraStrategy(server, start_round=completed),
+        config=ServerConfig(num_rounds=remaining, round_timeout=config.round_timeout_s),
+    )
+
+
+app = ServerApp(server_fn=server_fn)

@@ -1,0 +1,221 @@
+"""Start a real Flower federation on this machine and stop everything it started.
+
+Simulation: a ``flower-superlink --simulation`` plus ``flwr run``.
+Processes: a ``flower-superlink``, one ``flower-supernode`` per client (each with
+its own dataset through ``--node-config``) plus ``flwr run``; every process
+talks over loopback.
+
+Both keep Flower's state in a private ``FLWR_HOME`` inside the run directory and
+pass ``--disable-runtime-dependency-installation``, so nothing is downloaded: the
+apps run in this Python environment.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.config import ExperimentConfig
+from common.runs import client_name
+from common.tasks import client_dataset_path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+STOP_GRACE_S = 10.0
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def wait_for_port(port: int, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"{process.args[0]} exited with code {process.returncode} before listening on {port}")
+        with socket.socket() as probe:
+            if probe.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise TimeoutError(f"nothing listened on 127.0.0.1:{port} within {timeout_s:.0f} s")
+
+
+def descendants(pid: int) -> list[int]:
+    """All live descendants of ``pid`` (from /proc), children first."""
+    parents: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            parents.setdefault(parent, []).append(int(entry.name))
+    found, frontier = [], [pid]
+    while frontier:
+        children = parents.get(frontier.pop(), [])
+        found += children
+        frontier += children
+    return found
+
+
+@dataclass
+class ProcessGroup:
+    """The processes one launch started; :meth:`stop_all` ends them (and their children) by pid."""
+
+    log_dir: Path
+    processes: list[subprocess.Popen] = field(default_factory=list)
+
+    def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
+        log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")
+        process = subprocess.Popen(command, env=env, cwd=REPO_ROOT, stdin=subprocess.DEVNULL,
+                                   stdout=subprocess.PIPE if stream_output else log_file,
+                                   stderr=subprocess.STDOUT)
+        if log_file is not None:
+            log_file.close()
+        self.processes.append(process)
+        return process
+
+    def stop(self, process: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+        """End ``process`` and everything it spawned, waiting up to STOP_GRACE_S before SIGKILL."""
+        family = [process.pid, *descendants(process.pid)]
+        for pid in family:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline and any(_alive(pid) for pid in family):
+            process.poll()
+            time.sleep(0.1)
+        for pid in family:
+            if _alive(pid):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        process.wait()
+
+    def stop_all(self) -> None:
+        for process in reversed(self.processes):
+            self.stop(process)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def flower_env(flwr_home: Path) -> dict[str, str]:
+    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1")
+    env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+def write_connection(flwr_home: Path, port: int, num_supernodes: int | None, cpus_per_client: int) -> None:
+    """The SuperLink connection `flwr run` uses (Flower keeps connections in $FLWR_HOME/config.toml)."""
+    lines = ['[superlink]', 'default = "fedora"', '', '[superlink.fedora]',
+             f'address = "127.0.0.1:{port}"', 'insecure = true']
+    if num_supernodes is not None:
+        lines += [f"options.num-supernodes = {num_supernodes}",
+                  f"options.backend.client-resources.num-cpus = {cpus_per_client}",
+                  "options.backend.client-resources.num-gpus = 0.0"]
+    flwr_home.mkdir(parents=True, exist_ok=True)
+    (flwr_home / "config.toml").write_text("\n".join(lines) + "\n")
+
+
+@dataclass(frozen=True)
+class Federation:
+    """A running SuperLink: Flower 1.42 serves its Fleet, Control and Runtime APIs on one HTTP port."""
+
+    port: int
+    flwr_home: Path
+
+
+@contextmanager
+def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool,
+              extra_args: list[str] | None = None) -> Iterator[tuple[Federation, subprocess.Popen]]:
+    port = free_port()
+    command = [str(BIN / "flower-superlink"), "--insecure", "--disable-runtime-dependency-installation",
+               "--host", "127.0.0.1", "--port", str(port), *(extra_args or [])]
+    if simulation:
+        command.append("--simulation")
+    process = group.start("superlink", command, flower_env(flwr_home))
+    wait_for_port(port, process)
+    yield Federation(port, flwr_home), process
+
+
+def start_supernode(group: ProcessGroup, federation: Federation, index: int, node_config: str) -> subprocess.Popen:
+    command = [str(BIN / "flower-supernode"), "--insecure", "--superlink", f"127.0.0.1:{federation.port}",
+               "--host", "127.0.0.1", "--port", str(free_port()), "--node-config", node_config]
+    return group.start(f"supernode-{index:03d}", command, flower_env(federation.flwr_home))
+
+
+def node_config_for(config: ExperimentConfig, partition: Path, index: int, state_dir: Path) -> str:
+    """What a SuperNode tells its ClientApp: where its private data is, its name, where to keep its state."""
+    dataset = client_dataset_path(partition, index)
+    return f"dataset-path='{dataset}' client-name='{client_name(index)}' state-dir='{state_dir}'"
+
+
+def flwr_run_command(run_config: dict[str, str]) -> list[str]:
+    overrides = " ".join(f"{key}='{value}'" for key, value in run_config.items())
+    return [str(BIN / "flwr"), "run", str(REPO_ROOT), "fedora", "--stream", "--run-config", overrides]
+
+
+def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float) -> int:
+    """Echo Flower's streamed logs; return when the run's summary exists or ``flwr run`` exits."""
+    assert process.stdout is not None
+    os.set_blocking(process.stdout.fileno(), False)
+    deadline = time.monotonic() + timeout_s
+    buffer = b""
+    while time.monotonic() < deadline:
+        chunk = process.stdout.read() or b""
+        buffer += chunk
+        *lines, buffer = buffer.split(b"\n")
+        for line in lines:
+            print(line.decode(errors="replace"), flush=True)
+        if process.poll() is not None:
+            return process.returncode
+        if (run_dir / "summary.json").is_file():
+            time.sleep(1.0)  # let the last log lines arrive
+            print((buffer + (process.stdout.read() or b"")).decode(errors="replace"), end="", flush=True)
+            return 0
+        if not chunk:
+            time.sleep(0.2)
+    raise TimeoutError(f"the federation did not finish within {timeout_s:.0f} s")
+
+
+def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, partition: Path, processes: bool,
+                   timeout_s: float) -> int:
+    """Run ``config`` as a Flower federation; returns flwr run's exit status. Always stops what it started."""
+    flwr_home = run_dir / ".flwr"
+    log_dir = run_dir / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    group = ProcessGroup(log_dir)
+    try:
+        with superlink(group, flwr_home, simulation=not processes) as (federation, _):
+            if processes:
+                write_connection(flwr_home, federation.port, None, 1)
+                for index in range(config.num_clients):
+                    start_supernode(group, federation, index,
+                                    node_config_for(config, partition, index, run_dir / "client-state"))
+            else:
+                write_connection(flwr_home, federation.port, config.num_clients,
+                                 max(1, (os.cpu_count() or 1) // config.parallel_clients))
+            runner = group.start("flwr-run", flwr_run_command({"config-file": str(config_file), "run-dir": str(run_dir)}),
+                                 flower_env(flwr_home), stream_output=True)
+            return stream_until_done(runner, run_dir, timeout_s)
+    finally:
+        group.stop_all()
