@@ -37,13 +37,13 @@ class ExperimentConfig:
 
     # --- clients and their private data ---
     client_mix: dict[str, int] = field(default_factory=lambda: {"expert": 2, "degraded": 2, "random": 2})
-    transitions_per_client: int = 5000  # |D_i| for every client
+    transitions_per_client: int = 2000  # |D_i| for every client
     data_dir: str = ""  # where built datasets are cached; "" = $FEDORA_DATA_DIR or ~/.cache/fedora/datasets
     partition_dir: str = ""  # a prebuilt partition (client_000.npz ..., manifest.json); "" = build from client_mix
 
     # --- federation ---
     rounds: int = 30
-    clients_per_round: int = 6  # |N_t|, sampled uniformly from the N clients each round
+    clients_per_round: int = 0  # |N_t|, sampled uniformly from the N clients each round; 0 = all
     local_epochs: int = 20  # K = local_epochs * floor(|D_i| / batch_size) local steps
     round_timeout_s: float = 600.0  # a round closes after this long with whichever replies arrived
     min_fit_clients: int = 1  # a round with fewer usable replies keeps the previous model
@@ -212,6 +212,8 @@ def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfi
     for name, default in preset.items():
         if getattr(config, name) is None:
             filled[name] = getattr(config, default) if default == "fedprox_mu" else default
+    if config.clients_per_round == 0:
+        filled["clients_per_round"] = config.num_clients
     config = dataclasses.replace(config, **filled)
     _validate_ranges(config, source)
     return config

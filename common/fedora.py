@@ -146,8 +146,9 @@ class LocalLearner:
         self.federated_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.federated_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.previous_actor = copy.deepcopy(self.actor).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr)
+        # fused: one kernel for all parameters instead of a dozen small ops each (CPU and CUDA)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr, fused=True)
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
         self.decay = 1.0  # weight on L_local; multiplied by delta when the federation looks better
@@ -259,9 +260,13 @@ class LocalLearner:
 
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
                    previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        loss, bc = self.actor_loss(s, a, federated_actions, previous_actions)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self.critic.requires_grad_(False)  # the actor loss differentiates through Q_1, not into its weights
+        try:
+            loss, bc = self.actor_loss(s, a, federated_actions, previous_actions)
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+        finally:
+            self.critic.requires_grad_(True)
         self.actor_optimizer.step()
         return loss.detach(), bc.detach()
 

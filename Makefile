@@ -1,0 +1,26 @@
+# Two commands on a fresh clone: `make run` (the embedded default federation) and `make test`.
+# Both create .venv on first use. torch is pinned first: an open range would pull a multi-GB CUDA build.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed-stamp
+TORCH ?= torch==2.13.0
+ARGS ?=
+
+.PHONY: run test bench
+
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet "$(TORCH)"
+	$(VENV)/bin/pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/fedora run $(ARGS)
+
+bench: $(STAMP)
+	$(VENV)/bin/fedora bench $(ARGS)
+
+# pytest exits 5 when it collects nothing: that is a failure here too.
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest $(ARGS); status=$$?; \
+	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status

@@ -1,0 +1,87 @@
+"""Real federations with tiny budgets: Flower's simulation runtime, and separate processes on loopback."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+TINY = ["rounds=2", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1, random: 1}",
+        "hidden_sizes=32,32", "eval_episodes=2", "final_eval_episodes=2", "batch_size=64"]
+
+
+def run_fedora(tmp_path: Path, *extra: str, timeout: int = 300) -> tuple[subprocess.CompletedProcess, Path]:
+    sets = [arg for item in [*TINY, f"output_dir={tmp_path / 'runs'}", f"data_dir={tmp_path / 'data'}"]
+            for arg in ("--set", item)]
+    process = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", *sets, *extra], cwd=REPO,
+                             capture_output=True, text=True, timeout=timeout, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    run_dirs = sorted((tmp_path / "runs").glob("*"))
+    assert process.returncode == 0, process.stdout[-4000:] + process.stderr[-4000:]
+    assert len(run_dirs) == 1
+    return process, run_dirs[0]
+
+
+def check_run_dir(run_dir: Path, rounds: int) -> dict:
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["rounds"] == rounds
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert [int(r["round"]) for r in rows] == list(range(1, rounds + 1))
+    assert all(int(r["clients_used"]) == 2 for r in rows)
+    for name in ("policy_value", "federated_policy_value", "actor_weight", "local_decay", "critic_loss"):
+        assert rows[-1][f"{name}/client-000"] != "" and rows[-1][f"{name}/client-001"] != ""
+    weights = float(rows[-1]["actor_weight/client-000"]) + float(rows[-1]["actor_weight/client-001"])
+    assert weights == pytest.approx(1.0)
+    for name in ("config.yaml", "server_return.png", "client_weights.png", "policy.npz", "checkpoints/latest.pt"):
+        assert (run_dir / name).is_file(), name
+    assert list((run_dir / "tensorboard").glob("events.out.tfevents.*"))
+    return summary
+
+
+def no_flower_process_left(run_dir: Path) -> None:
+    """Nothing this run started may outlive it: look for processes whose FLWR_HOME is this run's."""
+    marker = f"FLWR_HOME={run_dir / '.flwr'}".encode()
+    for environ in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            assert marker not in environ.read_bytes(), f"process {environ.parent.name} outlived the run"
+        except (PermissionError, FileNotFoundError, ProcessLookupError):
+            continue
+
+
+def test_simulation_runtime_runs_a_tiny_federation(tmp_path):
+    process, run_dir = run_fedora(tmp_path)
+    summary = check_run_dir(run_dir, rounds=2)
+    assert "round   2/2" in process.stdout and "normalized score" in process.stdout
+    assert str(run_dir) in process.stdout.splitlines()[-1]
+    assert summary["algorithm"] == "fedora"
+    no_flower_process_left(run_dir)
+
+
+def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
+    process, run_dir = run_fedora(tmp_path, "--processes")
+    check_run_dir(run_dir, rounds=2)
+    assert len(list((run_dir / "logs").glob("supernode-*.log"))) == 2
+    state_files = sorted(p.name for p in (run_dir / "client-state").glob("*.pt"))
+    assert state_files == ["client-000.pt", "client-001.pt"]
+    no_flower_process_left(run_dir)
+
+
+@pytest.mark.parametrize("algorithm", ["centralized", "individual"])
+def test_offline_baselines_run_without_federation(tmp_path, algorithm):
+    _, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}", "--set", "rounds=1")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["algorithm"] == algorithm and summary["rounds"] == 1
+    assert summary["policies_evaluated"] == (1 if algorithm == "centralized" else 2)
+
+
+def test_bad_config_gives_one_clear_line(tmp_path):
+    process = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--set", "roundz=3"], cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
+    assert process.returncode == 2
+    assert process.stderr.strip().startswith("fedora: --set: unknown field(s) roundz; valid fields:")
+    assert "Traceback" not in process.stderr
