@@ -45,3 +45,35 @@ def weight_entropy(weights: np.ndarray) -> float:
     """Shannon entropy of the weights, in nats: log N when uniform, 0 when one client has it all."""
     positive = weights[weights > 0]
     return float(-(positive * np.log(positive)).sum())
+
+
+def clip_to_robust_band(policy_values: Sequence[float], band: float) -> np.ndarray:
+    """J_i clipped to median ± band · MAD of the round: one client's claim cannot move far from the crowd.
+
+    MAD is the median absolute deviation, scaled by 1.4826 so it estimates a standard deviation.
+    """
+    values = np.asarray(policy_values, dtype=np.float64)
+    median = np.median(values)
+    spread = 1.4826 * np.median(np.abs(values - median))
+    return np.clip(values, median - band * spread, median + band * spread)
+
+
+def cap_weights(weights: np.ndarray, cap: float) -> np.ndarray:
+    """No client above ``cap``: the excess goes to the others in proportion to their weights (water-filling)."""
+    weights = np.asarray(weights, dtype=np.float64)
+    if cap >= 1.0:
+        return weights
+    if cap * len(weights) < 1.0:  # infeasible: the most even split there is
+        return np.full(len(weights), 1.0 / len(weights))
+    capped = np.zeros(len(weights), dtype=bool)
+    for _ in range(len(weights)):
+        free_mass = 1.0 - cap * capped.sum()
+        free = weights * ~capped
+        if free.sum() <= 0:
+            break
+        scaled = np.where(capped, cap, free * free_mass / free.sum())
+        over = (scaled > cap + 1e-12) & ~capped
+        if not over.any():
+            return scaled
+        capped |= over
+    return np.where(capped, cap, weights)

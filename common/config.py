@@ -72,6 +72,11 @@ class ExperimentConfig:
     local_decay: bool | None = None  # decay the TD3-BC local loss by delta
     fedprox_mu: float = 1.0  # proximal weight of the fed-ac-prox baseline
 
+    # --- trust guard (off by default: plain FEDORA trusts each client's self-reported J_i) ---
+    value_guard: bool = False  # clip each J_i to median ± value_guard_band · MAD of the round
+    value_guard_band: float = 3.0
+    max_client_weight: float = 1.0  # cap on any single w_i; 1.0 = no cap
+
     # --- evaluation (reporting only: nothing trains from the environment) ---
     eval_every: int = 1  # evaluate the federated policy every k rounds
     eval_episodes: int = 10
@@ -240,6 +245,8 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(0.0 < config.tau <= 1.0, "tau", "in (0, 1]")
     require(len(config.hidden_sizes) >= 1 and min(config.hidden_sizes) >= 1, "hidden_sizes", "positive layer widths")
     require(config.round_timeout_s > 0, "round_timeout_s", "> 0")
+    require(0.0 < config.max_client_weight <= 1.0, "max_client_weight", "in (0, 1]")
+    require(config.value_guard_band >= 0, "value_guard_band", ">= 0")
     for name in ("actor_lr", "critic_lr"):
         require(getattr(config, name) > 0, name, "> 0")
     for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common.aggregation import client_weights, weighted_average
+from common.aggregation import cap_weights, client_weights, clip_to_robust_band, weighted_average
 from common.config import ExperimentConfig
 from common.evaluation import evaluate_actor
 from common.fedora import ModelSpec
@@ -90,10 +90,13 @@ class FederatedServer:
             log.warning("only %d usable replies (min_fit_clients=%d): keeping the previous federated model",
                         len(usable), self.config.min_fit_clients)
             return RoundOutcome(self.actor_vector, self.critic_vector, [], dropped)
-        values = [r.policy_value for r in usable]
+        values = np.array([r.policy_value for r in usable])
+        if self.config.value_guard:
+            values = clip_to_robust_band(values, self.config.value_guard_band)
         sizes = [r.dataset_size for r in usable]
-        actor_weights = client_weights(values, sizes, self.config.actor_temperature, self.config.weighting)
-        critic_weights = client_weights(values, sizes, self.config.critic_temperature, self.config.weighting)
+        actor_weights, critic_weights = (
+            cap_weights(client_weights(values, sizes, temperature, self.config.weighting), self.config.max_client_weight)
+            for temperature in (self.config.actor_temperature, self.config.critic_temperature))
         self.actor_vector = weighted_average([r.actor_vector for r in usable], actor_weights)
         if self.config.federate_critic:
             self.critic_vector = weighted_average([r.critic_vector for r in usable], critic_weights)

@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override a config field, e.g. --set rounds=5 (repeatable)")
     run.add_argument("--processes", action="store_true",
                      help="run a SuperLink and one SuperNode per client as separate processes on loopback")
+    run.add_argument("--resume", metavar="RUN_DIR", type=Path,
+                     help="continue an interrupted federated run from its last checkpoint, with its own config")
     run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
 
     bench = commands.add_parser("bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets)")
@@ -56,10 +58,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    config = load_config(args.config, args.overrides)
-    config = dataclasses.replace(config, data_dir=str(default_data_dir(config)))  # recorded as resolved
-    run_dir = new_run_dir(config)
-    config_file = write_resolved_config(run_dir, config)
+    if args.resume is not None:
+        run_dir = args.resume.resolve()
+        config_file = run_dir / "config.yaml"
+        config = load_config(config_file)
+        if (run_dir / "summary.json").is_file():
+            print(f"{run_dir} already finished all {config.rounds} rounds")
+            print_summary(config, run_dir)
+            return 0
+    else:
+        config = load_config(args.config, args.overrides)
+        config = dataclasses.replace(config, data_dir=str(default_data_dir(config)))  # recorded as resolved
+        run_dir = new_run_dir(config)
+        config_file = write_resolved_config(run_dir, config)
     print(f"run directory: {run_dir}", flush=True)
     partition = ensure_client_datasets(config)
     reference_returns(config)

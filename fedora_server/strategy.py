@@ -35,6 +35,8 @@ class FedoraStrategy(Strategy):
         }
         self.round_started = time.monotonic()
         self.last_outcome = None
+        self.sampled: list[str] = []  # node ids asked to fit this round
+        self.names: dict[str, str] = {}  # node id -> client name, learnt from replies, to name lost clients
 
     def absolute_round(self, server_round: int) -> int:
         return self.start_round + server_round
@@ -57,6 +59,7 @@ class FedoraStrategy(Strategy):
                 self.config.clients_per_round)
         clients = client_manager.sample(num_clients=wanted, min_num_clients=min(wanted, self.config.min_fit_clients))
         fit_ins = FitIns(parameters, {**self.fit_config, "server-round": self.absolute_round(server_round)})
+        self.sampled = [client.cid for client in clients]
         return [(client, fit_ins) for client in clients]
 
     def aggregate_fit(self, server_round: int, results: list[tuple[ClientProxy, FitRes]],
@@ -65,13 +68,15 @@ class FedoraStrategy(Strategy):
         for proxy, fit_res in results:
             reply = to_client_reply(proxy, fit_res)
             if reply is None:
-                unreadable.append(f"node-{proxy.cid}")
+                unreadable.append(self.names.get(proxy.cid, f"node-{proxy.cid}"))
             else:
+                self.names[proxy.cid] = reply.name
                 replies.append(reply)
-        lost = [f"node-{f[0].cid}" if isinstance(f, tuple) else f"error: {f}" for f in failures]
-        if failures:
-            log(WARNING, "round %d: %d client(s) failed or timed out: %s", self.absolute_round(server_round),
-                len(failures), ", ".join(lost))
+        answered = {proxy.cid for proxy, _ in results}
+        lost = [self.names.get(cid, f"node-{cid}") for cid in self.sampled if cid not in answered]
+        if failures or lost:
+            log(WARNING, "round %d: %d client(s) failed or timed out: %s (%s)", self.absolute_round(server_round),
+                len(lost), ", ".join(lost), "; ".join(str(f) for f in failures if not isinstance(f, tuple)))
         self.last_outcome = self.server.aggregate(replies, lost + unreadable)
         parameters = ndarrays_to_parameters([self.server.actor_vector, self.server.critic_vector])
         return parameters, {"clients-used": len(self.last_outcome.clients)}

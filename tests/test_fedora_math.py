@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.aggregation import client_weights, weighted_average
+from common.aggregation import cap_weights, client_weights, clip_to_robust_band, weighted_average
 from common.benchmark import synthetic_dataset
 from common.config import ExperimentConfig, resolve
 from common.fedora import LocalLearner, LocalObjective, ModelSpec, initial_vectors, local_steps_per_round
@@ -216,3 +216,22 @@ def test_local_steps_follow_epochs_times_batches():
     config = resolve(ExperimentConfig(local_epochs=20, batch_size=256))
     assert local_steps_per_round(config, 5000) == 20 * 19
     assert local_steps_per_round(config, 100) == 20
+
+
+# --- the optional trust guard ---
+
+def test_weight_cap_redistributes_the_excess():
+    capped = cap_weights(np.array([0.9, 0.05, 0.05]), cap=0.5)
+    np.testing.assert_allclose(capped, [0.5, 0.25, 0.25])
+    assert cap_weights(np.array([0.2, 0.8]), cap=1.0).tolist() == [0.2, 0.8]
+    np.testing.assert_allclose(cap_weights(np.array([0.7, 0.2, 0.1]), cap=0.2), [1 / 3] * 3)
+
+
+def test_one_lying_client_among_ten_cannot_exceed_the_cap():
+    honest = list(np.random.default_rng(0).normal(50.0, 5.0, size=9))
+    claimed = honest + [1e9]
+    plain = client_weights(claimed, [5000] * 10, temperature=0.1)
+    assert plain[-1] > 0.999  # unguarded FEDORA: the liar takes the federation
+    guarded = cap_weights(client_weights(clip_to_robust_band(claimed, 3.0), [5000] * 10, 0.1), cap=0.2)
+    assert guarded[-1] <= 0.2 + 1e-12 and guarded.sum() == pytest.approx(1.0)
+    assert guarded.max() <= 0.2 + 1e-12

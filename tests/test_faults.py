@@ -1,0 +1,115 @@
+"""Faults on loopback, with real processes: a SuperNode killed mid-run and restarted, the server killed and resumed."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from common.config import load_config
+from common.reporting import write_resolved_config
+from common.tasks import ensure_client_datasets
+from fedora_server.launch import (ProcessGroup, descendants, flower_env, flwr_run_command, node_config_for,
+                                  start_supernode, superlink, write_connection)
+
+REPO = Path(__file__).resolve().parent.parent
+DEADLINE_S = 240
+
+
+def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
+    return load_config(None, [f"rounds={rounds}", "local_epochs=1", "transitions_per_client=300",
+                              f"client_mix={{expert: {clients - 1}, random: 1}}", "hidden_sizes=32,32",
+                              "batch_size=64", "eval_episodes=1", "final_eval_episodes=1", "round_timeout_s=45",
+                              f"data_dir={tmp_path / 'data'}", f"output_dir={tmp_path / 'runs'}"])
+
+
+def metrics(run_dir: Path) -> list[dict]:
+    path = run_dir / "metrics.csv"
+    return list(csv.DictReader(path.open())) if path.is_file() else []
+
+
+def wait_until(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
+    config = tiny_config(tmp_path, rounds=5)
+    partition = ensure_client_datasets(config, progress=lambda _: None)
+    run_dir = tmp_path / "run"
+    config_file = write_resolved_config(run_dir, config)
+    state_dir = run_dir / "client-state"
+    group = ProcessGroup(run_dir)
+    try:
+        with superlink(group, run_dir / ".flwr", simulation=False) as (federation, _):
+            write_connection(federation.flwr_home, federation.port, None, 1)
+            nodes = [start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
+                     for i in range(config.num_clients)]
+            runner = group.start("flwr-run", flwr_run_command({"config-file": str(config_file), "run-dir": str(run_dir)}),
+                                 flower_env(federation.flwr_home))
+            wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+            group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
+            killed_after = len(metrics(run_dir))
+            wait_until(lambda: len(metrics(run_dir)) >= killed_after + 1, DEADLINE_S, "a round without client-002")
+            rounds_before_restart = torch.load(state_dir / "client-002.pt", weights_only=True)["rounds_done"]
+            start_supernode(group, federation, 2, node_config_for(config, partition, 2, state_dir))
+            wait_until(lambda: (run_dir / "summary.json").is_file(), DEADLINE_S, "the end of the run")
+            assert runner.wait(timeout=60) == 0
+    finally:
+        group.stop_all()
+    rows = metrics(run_dir)
+    assert [int(r["round"]) for r in rows] == list(range(1, 6))
+    lost_rounds = [r for r in rows if "client-002" in r["dropped_clients"]]
+    assert lost_rounds, "the lost client must be visible in metrics.csv"
+    assert all(int(r["clients_used"]) == 2 for r in lost_rounds)
+    rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1:] if r.get("local_decay/client-002")]
+    assert rejoined, "client-002 must take part again after its restart"
+    final_state = torch.load(state_dir / "client-002.pt", weights_only=True)
+    # It resumed from its own disk: its round counter continued instead of starting over.
+    assert final_state["rounds_done"] == rounds_before_restart + len(rejoined)
+    assert final_state["rounds_done"] > len(rejoined)
+
+
+def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tmp_path):
+    config = tiny_config(tmp_path, rounds=5, clients=2)
+    ensure_client_datasets(config, progress=lambda _: None)
+    yaml_path = write_resolved_config(tmp_path, config)
+    command = [sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path), "--processes"]
+    first = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
+        run_dir = next((tmp_path / "runs").glob("*"))
+        wait_until(lambda: len(metrics(run_dir)) >= 2, DEADLINE_S, "round 2")
+        serverapps = [pid for pid in descendants(first.pid)
+                      if b"flwr-serverapp" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        assert serverapps, "the ServerApp runs as its own process"
+        os.kill(serverapps[0], signal.SIGKILL)
+        first.wait(timeout=120)  # the launcher notices and stops everything else it started
+    finally:
+        if first.poll() is None:
+            first.send_signal(signal.SIGTERM)
+            first.wait(timeout=60)
+    completed = int(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["round"])
+    assert 2 <= completed < 5 and not (run_dir / "summary.json").exists()
+    started = time.monotonic()
+    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(run_dir), "--processes"],
+                             cwd=REPO, capture_output=True, text=True, timeout=DEADLINE_S)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    assert f"resuming {run_dir} after round {completed}" in resumed.stdout
+    rounds = [int(r["round"]) for r in metrics(run_dir)]
+    assert rounds == [1, 2, 3, 4, 5], rounds  # none lost, none repeated
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["rounds"] == 5
+    print(f"resume took {time.monotonic() - started:.1f} s for {5 - completed} rounds")
