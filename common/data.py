@@ -109,3 +109,13 @@ def load_npz(path: str | Path) -> TransitionDataset:
 def save_npz(dataset: TransitionDataset, path: str | Path) -> None:
     """Write atomically: a crash half-way leaves no file that later looks valid."""
     write_with(path, lambda stream: np.savez(stream, **{f: getattr(dataset, f) for f in DATASET_FIELDS}))
+
+
+def check_matches_model(dataset: TransitionDataset, obs_dim: int, action_dim: int, source: str) -> None:
+    """The model the server federates fixes the widths; say which field of which file disagrees."""
+    if dataset.obs_dim != obs_dim:
+        raise DatasetError(f"{source}: field 'observations' has width {dataset.obs_dim}, the federated model expects "
+                           f"{obs_dim}")
+    if dataset.action_dim != action_dim:
+        raise DatasetError(f"{source}: field 'actions' has width {dataset.action_dim}, the federated model expects "
+                           f"{action_dim}")

@@ -21,7 +21,7 @@ from flwr.common import ConfigRecord, Context
 
 from common.atomic import write_with
 from common.config import ExperimentConfig, from_json
-from common.data import TransitionDataset, load_npz
+from common.data import TransitionDataset, check_matches_model, load_npz
 from common.fedora import LocalLearner, LocalObjective, ModelSpec, local_steps_per_round
 from common.tasks import client_dataset_path, partition_dir
 from common.torch_runtime import training_device
@@ -40,7 +40,9 @@ class FedoraClient(NumPyClient):
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
         experiment = from_json(str(config["experiment"]))
-        dataset = self.load_dataset(experiment)
+        source = self.dataset_path(experiment)
+        dataset = load_npz(source)
+        check_matches_model(dataset, int(config["obs-dim"]), int(config["action-dim"]), str(source))
         learner = self.restore_learner(experiment, dataset, float(config["max-action"]))
         expected = (learner.spec.actor_fingerprint(), learner.spec.critic_fingerprint())
         if (config["actor-fingerprint"], config["critic-fingerprint"]) != expected:
@@ -63,10 +65,10 @@ class FedoraClient(NumPyClient):
         }
         return [report.actor_vector, report.critic_vector], len(dataset), metrics
 
-    def load_dataset(self, experiment: ExperimentConfig) -> TransitionDataset:
-        if "dataset-path" in self.node_config and self.node_config["dataset-path"]:
-            return load_npz(Path(str(self.node_config["dataset-path"])).expanduser())
-        return load_npz(client_dataset_path(partition_dir(experiment), int(self.node_config["partition-id"])))
+    def dataset_path(self, experiment: ExperimentConfig) -> Path:
+        if self.node_config.get("dataset-path"):
+            return Path(str(self.node_config["dataset-path"])).expanduser()
+        return client_dataset_path(partition_dir(experiment), int(self.node_config["partition-id"]))
 
     def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float) -> LocalLearner:
         torch.set_num_threads(experiment.torch_threads)

@@ -23,6 +23,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.atomic import write_json
 from common.config import ExperimentConfig
 from common.runs import client_name
 from common.tasks import client_dataset_path
@@ -106,8 +107,25 @@ class ProcessGroup:
         process.wait()
 
     def stop_all(self) -> None:
+        self.record_peak_memory()
         for process in reversed(self.processes):
             self.stop(process)
+
+    def record_peak_memory(self) -> None:
+        """Peak resident memory (VmHWM) of every live process of this launch, to ``memory.json``."""
+        peaks = []
+        for process in self.processes:
+            for pid in [process.pid, *descendants(process.pid)]:
+                try:
+                    status = Path(f"/proc/{pid}/status").read_text()
+                    command = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+                if "VmHWM" in fields:
+                    program = " ".join(part.decode(errors="replace") for part in command[:3] if part)
+                    peaks.append({"pid": pid, "program": program, "peak_rss_mb": int(fields["VmHWM"].split()[0]) / 1024})
+        write_json(self.log_dir / "memory.json", peaks)
 
 
 def _alive(pid: int) -> bool:

@@ -30,6 +30,8 @@ class FedoraStrategy(Strategy):
         self.fit_config: dict[str, Scalar] = {
             "experiment": to_json(self.config),
             "max-action": server.spec.max_action,
+            "obs-dim": server.spec.obs_dim,
+            "action-dim": server.spec.action_dim,
             "actor-fingerprint": server.fingerprints[0],
             "critic-fingerprint": server.fingerprints[1],
         }

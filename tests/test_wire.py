@@ -25,6 +25,7 @@ def test_one_round_sends_only_two_vectors_and_scalars(tmp_path):
     actor, critic = initial_vectors(spec, 0)
     fit_ins = FitIns(ndarrays_to_parameters([actor, critic]), {
         "experiment": to_json(config), "max-action": spec.max_action, "server-round": 1,
+        "obs-dim": spec.obs_dim, "action-dim": spec.action_dim,
         "actor-fingerprint": spec.actor_fingerprint(), "critic-fingerprint": spec.critic_fingerprint()})
     # What the server's and the SuperNode's processes set before they make or handle a message.
     TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 7, 1

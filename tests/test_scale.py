@@ -1,0 +1,22 @@
+"""The paper's main federation shape on one machine: 50 clients, 20 sampled a round (tiny local budgets)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from tests.test_end_to_end import run_fedora
+
+
+def test_fifty_clients_twenty_sampled_per_round(tmp_path):
+    _, run_dir = run_fedora(tmp_path, "--set", "client_mix={expert: 25, random: 25}", "--set", "clients_per_round=20",
+                            "--set", "eval_episodes=1", "--set", "final_eval_episodes=1", timeout=600)
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert [int(r["clients_used"]) for r in rows] == [20, 20]
+    sampled = [{k.split("/", 1)[1] for k, v in r.items() if k.startswith("actor_weight/") and v} for r in rows]
+    assert all(len(names) == 20 for names in sampled)
+    assert sampled[0] != sampled[1]  # sampled afresh each round
+    peaks = json.loads((run_dir / "logs" / "memory.json").read_text())
+    assert any("flwr-simulation" in p["program"] for p in peaks)
+    for peak in sorted(peaks, key=lambda p: -p["peak_rss_mb"])[:5]:
+        print(f"peak RSS {peak['peak_rss_mb']:8.1f} MB  {peak['program']}")
