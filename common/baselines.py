@@ -18,6 +18,7 @@ import torch
 from common.config import ExperimentConfig
 from common.data import TransitionDataset
 from common.evaluation import evaluate_actor
+from common.federation import plot_task_figure
 from common.fedora import LocalLearner, LocalObjective, local_steps_per_round
 from common.reporting import RunRecorder, export_policy
 from common.runs import client_levels_by_name, client_name
@@ -56,6 +57,8 @@ def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Pat
         progress(line)
     best = max(learners.values(), key=lambda l: l.policy_value(l.actor, l.critic))
     export_policy(run_dir, best.actor)
+    plot_task_figure(task, run_dir, {f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""):
+                                     learner.actor for name, learner in list(learners.items())[:4]})
     return recorder.finish(evaluation, config.rounds, {"policies_evaluated": len(learners)})
 
 

@@ -117,7 +117,24 @@ class FederatedServer:
 
     def export_final_policy(self) -> Path:
         unpack_into(self.evaluation_actor, self.actor_vector)
-        return export_policy(self.recorder.run_dir, self.evaluation_actor)
+        path = export_policy(self.recorder.run_dir, self.evaluation_actor)
+        plot_task_figure(self.task, self.recorder.run_dir, {f"learned: {self.config.algorithm}": self.evaluation_actor})
+        return path
+
+
+def plot_task_figure(task: Task, run_dir: Path, actors: dict[str, torch.nn.Module]) -> None:
+    """Task-specific figure of the final policies; TurtleBot draws the paper's trajectory plot."""
+    if task.name != "turtlebot":
+        return
+    from common.turtlebot_plot import plot_run_trajectories
+
+    def as_policy(actor: torch.nn.Module):
+        @torch.no_grad()
+        def act(observation):
+            return actor(torch.as_tensor(observation, dtype=torch.float32)[None])[0].numpy()
+        return act
+
+    plot_run_trajectories(run_dir / "trajectories.png", {name: as_policy(actor) for name, actor in actors.items()})
 
 
 def load_checkpoint(path: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]]:

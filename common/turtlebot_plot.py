@@ -91,3 +91,21 @@ def plot_trajectories(
         raise
     finally:
         plt.close(figure)
+
+
+# The scene of the run-end figure, as in the paper's: the obstacle sits on the way to the goal.
+DEMO_SCENE = Scene.on_segment(start=(0.0, 0.0, 0.0), goal=(1.4, 0.0), along=0.5, lateral=0.05)
+
+
+def plot_run_trajectories(path: str | Path, learned: Mapping[str, Policy], seed: int = 0) -> None:
+    """The four behaviour policies and the learned policies from :data:`DEMO_SCENE`, in one PNG."""
+    from common.turtlebot_behaviours import BEHAVIOUR_LEVELS, make_behaviour
+
+    rng = np.random.default_rng(seed)
+    policies: dict[str, Policy] = {}
+    for level in BEHAVIOUR_LEVELS:
+        behaviour = make_behaviour(level, rng)
+        behaviour.reset()
+        policies[f"behaviour: {level}"] = behaviour
+    policies.update(learned)
+    plot_trajectories(DEMO_SCENE, policies, path, title="paths from one start, goal and obstacle")
