@@ -16,6 +16,11 @@ Conventions (all documented here once):
   goal to the left). The LIDAR part is each beam's free-cell count divided by that beam's maximum count,
   so 1.0 means "nothing within range" and the values are fractions of ``LIDAR_RANGE``. Beam ``i`` points
   at ``BEAM_ANGLES[i]`` in the robot frame (0 = straight ahead, counter-clockwise positive).
+* Time step ``Δt = DT = 0.5 s`` (at most 11 cm and 1.42 rad a step) and ``MAX_EPISODE_STEPS = 50`` (25 s, as
+  before). It was 0.25 s / 100 steps; halving the number of decisions per episode doubles the episodes in each
+  client's 300 transitions (an expert episode is ~16 steps) and lets the -100 collision reward reach the states
+  that must turn away from the obstacle in half as many TD backups. With 0.25 s, FEDORA (and centralized
+  TD3-BC on the same data) wandered until timeouts for most of a 60-round budget. The reward is unchanged.
 * Grid cells: cell ``(i, j)`` covers ``[i·c, (i+1)·c) × [j·c, (j+1)·c)`` for cell size ``c``; grids
   are indexed ``grid[i, j]`` (x first), matching :func:`bresenham`'s ``(x, y)`` tuples.
 """
@@ -37,8 +42,8 @@ OMEGA_MAX = 2.84  # rad/s, maximum angular velocity
 ROBOT_RADIUS = 0.105  # m, radius of the circle around the 138 x 178 mm footprint (collision body)
 
 # --- simulator ---
-DT = 0.25  # s, time discretisation Δt: at most 5.5 cm and 0.71 rad per step
-MAX_EPISODE_STEPS = 100  # step limit (truncation); an expert episode takes about 28 steps on average
+DT = 0.5  # s, time discretisation Δt: at most 11 cm and 1.42 rad per step (see the module docstring)
+MAX_EPISODE_STEPS = 50  # step limit (truncation), 25 s; an expert episode takes about 16 steps on average
 GOAL_THRESHOLD = 0.1  # m, the appendix's thresh: success when |x - x_g| <= thresh and |y - y_g| <= thresh
 BOUNDARY_MARGIN = 1.0  # m, the boundary grid extends this far beyond the start and the goal
 DISTANCE_SCALE = 2.0  # m, divides the goal distance in the observation

@@ -37,7 +37,7 @@ from common.turtlebot import (
 
 BEHAVIOUR_LEVELS = ("collides", "fixed-avoid", "partial-avoid", "expert")
 ACTION_NOISE_STD = 0.1  # Gaussian noise on the [-1, 1] actions
-HEADING_GAIN = 3.0  # 1/s, ω = gain · heading error (saturates at OMEGA_MAX)
+HEADING_GAIN = 1.6  # 1/s, ω = gain · heading error (saturates at OMEGA_MAX); gain · DT = 0.8 < 1: no overshoot
 CLEARANCE = ROBOT_RADIUS + 0.1  # m, how far the robot's centre keeps from every LIDAR return
 DETOUR_LATERAL = 0.4  # m, fixed-avoid's detour waypoint sits this far left of the segment's midpoint
 _CANDIDATES = np.linspace(-np.pi, np.pi, 73)[1:]  # heading offsets from the goal direction, 5 degrees apart

@@ -31,17 +31,19 @@ from common.turtlebot_behaviours import BEHAVIOUR_LEVELS, behaviour_stats, make_
 
 
 def test_straight_step_moves_along_heading():
-    np.testing.assert_allclose(TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0), [0.05, 0.0, 0.0])
+    np.testing.assert_allclose(TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0, dt=0.25),
+                               [0.05, 0.0, 0.0])
+    np.testing.assert_allclose(TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0), [0.2 * DT, 0.0, 0.0])
 
 
 def test_turning_step_moves_along_old_heading_then_turns():
     # x += Δt v cos θ_t = 0, y += 0.25 · 0.1 · 1, θ += 0.25 · 1.0
-    pose = TurtleBotNavEnv.kinematics(np.array([1.0, 2.0, math.pi / 2]), 0.1, 1.0)
+    pose = TurtleBotNavEnv.kinematics(np.array([1.0, 2.0, math.pi / 2]), 0.1, 1.0, dt=0.25)
     np.testing.assert_allclose(pose, [1.0, 2.025, math.pi / 2 + 0.25], atol=1e-12)
 
 
 def test_heading_wraps_past_pi():
-    pose = TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 3.0]), 0.0, 2.0)  # 3.0 + 0.5 -> 3.5 - 2π
+    pose = TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 3.0]), 0.0, 2.0, dt=0.25)  # 3.0 + 0.5 -> 3.5 - 2π
     np.testing.assert_allclose(pose[2], 3.5 - 2 * math.pi)
 
 
@@ -198,7 +200,7 @@ def test_episode_ends_at_goal():
     reward, terminated, truncated, info = _run_constant(env, [1.0, 0.0])
     assert (reward, terminated, truncated) == (100.0, True, False)
     assert info == {"is_success": True, "out_of_bounds": False, "is_collision": False}
-    assert env.steps == 4  # 0.055 m a step: 0.22 m is within 0.1 of 0.3
+    assert env.steps == math.ceil((0.3 - tb.GOAL_THRESHOLD) / (V_MAX * DT) - 1e-9)  # first step within 0.1 of 0.3
 
 
 def test_episode_ends_at_collision():
