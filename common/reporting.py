@@ -140,9 +140,9 @@ class RunRecorder:
             "run_dir": str(self.run_dir),
             **(extra or {}),
         }
-        write_json(self.run_dir / "summary.json", summary)
         self.plot()
         self.tensorboard.close()
+        write_json(self.run_dir / "summary.json", summary)  # last: its presence means the run's outputs are complete
         return summary
 
     def plot(self) -> None:
