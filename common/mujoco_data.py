@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from common.atomic import write_json
+from common.tasks import client_dataset_path
 from common.data import DATASET_FIELDS, DatasetError, TransitionDataset, load_npz, save_npz, validate
 
 LEVELS = ("random", "medium", "medium-replay", "expert")
@@ -680,12 +681,14 @@ def write_partition(
     try:
         entries = []
         for k, (client, level) in enumerate(zip(clients, levels)):
-            save_npz(client, staging / f"client_{k}.npz")
+            client_file = client_dataset_path(staging, k)  # the name a simulated client looks for
+            save_npz(client, client_file)
             returns = client.episode_returns()
             entries.append(
                 {
                     "client": k,
-                    "file": f"client_{k}.npz",
+                    "index": k,
+                    "file": client_file.name,
                     "level": level,
                     "transitions": len(client),
                     "episodes": int(len(returns)),

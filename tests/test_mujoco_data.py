@@ -237,15 +237,15 @@ def test_write_partition_manifest_alone_records_levels(tmp_path, capsys):
     manifest = read_partition_manifest(out)
     assert [c["level"] for c in manifest["clients"]] == ["expert", "expert", "medium"]
     for k, client in enumerate(clients):
-        with np.load(out / f"client_{k}.npz") as archive:
+        with np.load(out / f"client_{k:03d}.npz") as archive:
             assert sorted(archive.files) == sorted(DATASET_FIELDS)  # no level inside the client file
-        assert_same(load_npz(out / f"client_{k}.npz"), client)
-    assert client_level(out / "client_2.npz") == "medium"
+        assert_same(load_npz(out / f"client_{k:03d}.npz"), client)
+    assert client_level(out / "client_002.npz") == "medium"
     dataset, level = mujoco_data.load_partition_client(out, 1)
     assert level == "expert" and len(dataset) == len(clients[1])
     with pytest.raises(DatasetError, match="manifest.json: field 'clients' has no client 3"):
         mujoco_data.load_partition_client(out, 3)
-    assert "level medium" in inspect_source(str(out / "client_2.npz"))
+    assert "level medium" in inspect_source(str(out / "client_002.npz"))
     assert inspect_source(str(out)).count("level expert") == 2
 
 
@@ -431,10 +431,10 @@ def test_deterministic_random_build(tmp_path):
         "Hopper-v5", {"random": 2}, 200, tmp_path / "c", seed=8, root=tmp_path / "rc", progress=False
     )
     for k in range(2):
-        a, b = load_npz(first / f"client_{k}.npz"), load_npz(second / f"client_{k}.npz")
+        a, b = load_npz(first / f"client_{k:03d}.npz"), load_npz(second / f"client_{k:03d}.npz")
         assert_same(a, b)
         assert abs(len(a) - 200) <= 50 and a.obs_dim == 11 and a.action_dim == 3
-        assert not np.array_equal(a.observations[:5], load_npz(other / f"client_{k}.npz").observations[:5])
+        assert not np.array_equal(a.observations[:5], load_npz(other / f"client_{k:03d}.npz").observations[:5])
     assert_same(
         load_source(str(tmp_path / "ra/fedora/hopper/random-v0")),
         load_source(str(tmp_path / "rb/fedora/hopper/random-v0")),
@@ -599,6 +599,6 @@ def test_cli_build_in_a_subprocess_then_inspect(tmp_path, capsys):
     command = ["build", "Hopper-v5", "--spec", "random=2", "--size", "100", "--out", out, "--datasets-dir", minari]
     subprocess.run([sys.executable, "-m", "common.data_cli", *command, "--no-progress"], cwd=REPO, check=True)
     assert read_partition_manifest(tmp_path / "part")["spec"] == {"random": 2}
-    assert main(["inspect", str(tmp_path / "part" / "client_0.npz")]) == 0
+    assert main(["inspect", str(tmp_path / "part" / "client_000.npz")]) == 0
     shown = capsys.readouterr().out
     assert "level random" in shown and "obs dim 11, action dim 3" in shown
