@@ -95,11 +95,11 @@ class ProcessGroup:
             except ProcessLookupError:
                 pass
         deadline = time.monotonic() + STOP_GRACE_S
-        while time.monotonic() < deadline and any(_alive(pid) for pid in family):
+        while time.monotonic() < deadline and any(is_alive(pid) for pid in family):
             process.poll()
             time.sleep(0.1)
         for pid in family:
-            if _alive(pid):
+            if is_alive(pid):
                 try:
                     os.kill(pid, signal.SIGKILL)
                 except ProcessLookupError:
@@ -128,7 +128,7 @@ class ProcessGroup:
         write_json(self.log_dir / "memory.json", peaks)
 
 
-def _alive(pid: int) -> bool:
+def is_alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except (OSError, IndexError):

@@ -18,6 +18,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fedora_server.launch import descendants, is_alive
+
 IP_TIMEOUT_S = 20.0
 ETC_NETNS = Path("/etc/netns")
 STOP_GRACE_S = 10.0
@@ -132,32 +134,6 @@ def _signal(pid: int, sig: int) -> None:
         pass
 
 
-def _descendants(pid: int) -> list[int]:
-    """All live descendants of ``pid`` (from /proc)."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(parent, []).append(int(entry.name))
-    found, frontier = [], [pid]
-    while frontier:
-        below = children.get(frontier.pop(), [])
-        found += below
-        frontier += below
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return False
-    return state != "Z"
-
-
 @dataclass
 class Processes:
     """Processes started for a test, each logging to ``log_dir/NAME.log``; :meth:`stop_all` ends them by pid."""
@@ -193,15 +169,15 @@ class Processes:
     def stop(self, name: str) -> None:
         """SIGTERM the process and its descendants, SIGKILL what is left after STOP_GRACE_S."""
         process = self.started[name]
-        family = [process.pid, *_descendants(process.pid)]
+        family = [process.pid, *descendants(process.pid)]
         for pid in family:
             _signal(pid, signal.SIGTERM)
         deadline = time.monotonic() + STOP_GRACE_S
-        while time.monotonic() < deadline and any(_alive(pid) for pid in family):
+        while time.monotonic() < deadline and any(is_alive(pid) for pid in family):
             process.poll()
             time.sleep(0.2)
         for pid in family:
-            if _alive(pid):
+            if is_alive(pid):
                 _signal(pid, signal.SIGKILL)
         process.wait(timeout=STOP_GRACE_S)
 
