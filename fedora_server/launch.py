@@ -75,6 +75,9 @@ class ProcessGroup:
 
     log_dir: Path
     processes: list[subprocess.Popen] = field(default_factory=list)
+    # Set in the environment of everything this launch starts; finds processes that left the tree
+    # (Ray daemonises some of its own) so they are stopped too.
+    env_marker: str | None = None
 
     def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
         log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")
@@ -110,6 +113,25 @@ class ProcessGroup:
         self.record_peak_memory()
         for process in reversed(self.processes):
             self.stop(process)
+        self.stop_marked()
+
+    def stop_marked(self) -> None:
+        """SIGTERM, then SIGKILL, every process still carrying this launch's environment marker."""
+        if self.env_marker is None:
+            return
+        marker = self.env_marker.encode() + b"\0"
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            deadline = time.monotonic() + STOP_GRACE_S
+            while time.monotonic() < deadline:
+                left = marked_processes(marker)
+                if not left:
+                    return
+                for pid in left:
+                    try:
+                        os.kill(pid, sig)
+                    except ProcessLookupError:
+                        pass
+                time.sleep(0.2)
 
     def record_peak_memory(self) -> None:
         """Peak resident memory (VmHWM) of every live process of this launch, to ``memory.json``."""
@@ -126,6 +148,19 @@ class ProcessGroup:
                     program = " ".join(part.decode(errors="replace") for part in command[:3] if part)
                     peaks.append({"pid": pid, "program": program, "peak_rss_mb": int(fields["VmHWM"].split()[0]) / 1024})
         write_json(self.log_dir / "memory.json", peaks)
+
+
+def marked_processes(marker: bytes) -> list[int]:
+    """Live processes (other than this one) whose environment contains ``marker``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and int(entry.name) != os.getpid():
+            try:
+                if marker in (entry / "environ").read_bytes() and is_alive(int(entry.name)):
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
 
 
 def is_alive(pid: int) -> bool:
@@ -221,7 +256,7 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
     flwr_home = run_dir / ".flwr"
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
-    group = ProcessGroup(log_dir)
+    group = ProcessGroup(log_dir, env_marker=f"FLWR_HOME={flwr_home}")
     try:
         with superlink(group, flwr_home, simulation=not processes) as (federation, _):
             if processes:

@@ -107,9 +107,8 @@ class FedoraStrategy(Strategy):
         if is_last:
             self.server.export_final_policy()
             summary = self.server.recorder.finish(evaluation, round_number)
-            log(INFO, "final: return %.2f, normalized score %.1f, success %.0f%%, collision %.0f%% over %d episodes",
-                summary["final_return"], summary["final_normalized_score"], 100 * summary["final_success_rate"],
-                100 * summary["final_collision_rate"], self.config.final_eval_episodes)
+            log(INFO, "final: return %.2f, normalized score %.1f over %d episodes", summary["final_return"],
+                summary["final_normalized_score"], self.config.final_eval_episodes)
         if evaluation is None:
             return None
         return -evaluation["mean_return"], {"server-return": evaluation["mean_return"]}
