@@ -451,6 +451,53 @@ def _manifest(env_id: str, level: str, state: dict | None, step: int | None, ret
     }
 
 
+MEDIUM_CANDIDATES = 3  # snapshots re-measured on fresh episodes when choosing medium
+
+
+def _measure_snapshot(run_dir: Path, env_id: str, step: int, episodes: int) -> tuple[dict, np.ndarray]:
+    payload = torch.load(run_dir / "actors" / f"step{step}.pt", weights_only=False)
+    return payload, evaluate_policy(actor_from_payload(payload), env_id, episodes, seed=EXPORT_EVAL_SEED)
+
+
+def _snapshot_evaluations(run_dir: Path, up_to_step: int) -> list[dict]:
+    """Every evaluated actor snapshot on disk up to ``up_to_step``: the regular evaluations and the medium
+    search's."""
+    records = {e["step"]: e for e in read_evaluations(run_dir)}
+    search = run_dir / "medium_search.jsonl"
+    if search.is_file():
+        for line in search.read_text().splitlines():
+            if line.strip():
+                records.setdefault(json.loads(line)["step"], json.loads(line))
+    return [
+        record
+        for step, record in sorted(records.items())
+        if step <= up_to_step and (run_dir / "actors" / f"step{step}.pt").is_file()
+    ]
+
+
+def select_medium(run_dir: Path, env_id: str, target: float, episodes: int) -> tuple[int, dict, np.ndarray]:
+    """The snapshot whose return is closest in ratio to ``target``: the :data:`MEDIUM_CANDIDATES` nearest by
+    their training evaluation, re-measured on fresh episodes (training evaluations are noisy). Only snapshots
+    up to the latest checkpoint count: its buffer must hold the medium-replay data."""
+
+    def distance(value: float) -> float:
+        return abs(float(np.log(max(value, 1.0) / target)))
+
+    checkpoint_step = read_state(run_dir)["checkpoint_step"]
+    nearest = sorted(_snapshot_evaluations(run_dir, checkpoint_step), key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES]
+    measured = [(e["step"], *_measure_snapshot(run_dir, env_id, e["step"], episodes)) for e in nearest]
+    return min(measured, key=lambda m: distance(m[2].mean()))
+
+
+def write_medium_replay(run_dir: Path, medium_step: int) -> None:
+    """D4RL's medium-replay: everything the agent saw up to the medium checkpoint. The buffer never wraps, so
+    that is the first ``medium_step`` rows of the latest buffer checkpoint."""
+    state = read_state(run_dir)
+    with np.load(run_dir / f"buffer_step{state['checkpoint_step']}.npz") as buffer:
+        arrays = {name: buffer[name][:medium_step] for name in buffer.files}
+    write_with(run_dir / "medium_replay.npz", lambda stream: np.savez_compressed(stream, **arrays))
+
+
 def export_behaviours(
     env_id: str,
     run_dir: Path,
@@ -460,10 +507,12 @@ def export_behaviours(
     with_medium_replay: bool = False,
 ) -> list[Path]:
     """Write ``out_dir/<env>/<level>.pt`` + ``.json`` for the levels the run has reached, re-measuring each
-    return: ``random`` (uniform actions, ``random_episodes`` episodes: the normalized-score floor) always;
-    ``expert`` (best evaluated snapshot) only if it meets :data:`EXPERT_RETURN_TARGETS`; ``medium`` (the
-    snapshot at the run's medium checkpoint) once taken, and with ``with_medium_replay`` the buffer saved with it
-    (``medium-replay.npz``: tens of MB, so opt-in; without it builds read the run directory's copy)."""
+    return on fresh episodes: ``random`` (uniform actions, ``random_episodes`` episodes: the normalized-score
+    floor) always; ``expert`` (the best evaluated snapshot) only if it meets :data:`EXPERT_RETURN_TARGETS`;
+    ``medium``: with an expert, the snapshot nearest ``medium_fraction`` x the expert's measured return (and the
+    run's ``medium_replay.npz`` rewritten to match); without one, the training run's pick against the target.
+    With ``with_medium_replay`` the medium-replay buffer is copied too (tens of MB, so opt-in; without it builds
+    read the run directory's copy)."""
     import shutil
 
     run_dir, target_dir = Path(run_dir), Path(out_dir) / env_id
@@ -476,39 +525,43 @@ def export_behaviours(
     if state is None or not evaluations:
         return written
 
-    def write_level(level: str, step: int, extra: dict) -> np.ndarray:
-        payload = torch.load(run_dir / "actors" / f"step{step}.pt", weights_only=False)
-        returns = evaluate_policy(actor_from_payload(payload), env_id, eval_episodes, seed=EXPORT_EVAL_SEED)
+    def write_level(level: str, step: int, payload: dict, returns: np.ndarray, extra: dict) -> None:
         write_with(target_dir / f"{level}.pt", lambda stream: torch.save(payload, stream))
         write_json(target_dir / f"{level}.json", _manifest(env_id, level, state, step, returns, extra))
         written.extend([target_dir / f"{level}.pt", target_dir / f"{level}.json"])
-        return returns
 
     best = max(evaluations, key=lambda e: e["return_mean"])
-    payload = torch.load(run_dir / "actors" / f"step{best['step']}.pt", weights_only=False)
-    fresh = evaluate_policy(actor_from_payload(payload), env_id, eval_episodes, seed=EXPORT_EVAL_SEED)
-    if fresh.mean() >= EXPERT_RETURN_TARGETS[env_id]:
-        write_level("expert", best["step"], {"expert_target": EXPERT_RETURN_TARGETS[env_id]})
-    if state.get("medium_step") is not None:
-        medium_fraction = state["config"]["medium_fraction"]
-        write_level(
-            "medium",
-            state["medium_step"],
-            {
-                "selection": (
-                    f"actor snapshot whose return is closest in ratio to {medium_fraction:.3f} x expert target "
-                    f"{EXPERT_RETURN_TARGETS[env_id]:.0f}, searched when an evaluation first crossed it"
-                    if "medium_return" in state  # runs before the snapshot search took the first crossing itself
-                    else f"first evaluation (every {state['config']['eval_every']} steps) with return >= "
-                    f"{medium_fraction:.3f} x expert target {EXPERT_RETURN_TARGETS[env_id]:.0f}"
-                ),
-                "return_at_selection": state.get("medium_return"),
-                "medium_replay": "the TD3 replay buffer up to this checkpoint: medium_replay.npz in the run "
-                "directory, behaviours/<env>/medium-replay.npz if exported with --with-medium-replay",
-            },
+    payload, expert_returns = _measure_snapshot(run_dir, env_id, best["step"], eval_episodes)
+    medium_fraction = state["config"]["medium_fraction"]
+    if expert_returns.mean() >= EXPERT_RETURN_TARGETS[env_id]:
+        write_level("expert", best["step"], payload, expert_returns, {"expert_target": EXPERT_RETURN_TARGETS[env_id]})
+        medium_step, payload, medium_returns = select_medium(
+            run_dir, env_id, medium_fraction * expert_returns.mean(), eval_episodes
         )
-        if not with_medium_replay:
-            return written
+        selection = (
+            f"of the {MEDIUM_CANDIDATES} actor snapshots whose training evaluations were closest in ratio to "
+            f"{medium_fraction:.3f} x the expert's measured return {expert_returns.mean():.0f}, the closest on "
+            "fresh episodes"
+        )
+        if medium_step != state.get("medium_step"):
+            write_medium_replay(run_dir, medium_step)
+            state.update(medium_step=medium_step, medium_return=float(medium_returns.mean()))
+            write_json(run_dir / "state.json", state)
+    elif state.get("medium_step") is not None:
+        medium_step = state["medium_step"]
+        payload, medium_returns = _measure_snapshot(run_dir, env_id, medium_step, eval_episodes)
+        selection = (
+            f"actor snapshot whose return is closest in ratio to {medium_fraction:.3f} x expert target "
+            f"{EXPERT_RETURN_TARGETS[env_id]:.0f}, searched when an evaluation first crossed it"
+        )
+    else:
+        return written
+    medium_replay = (
+        "the TD3 replay buffer up to this checkpoint: medium_replay.npz in the run directory, "
+        "behaviours/<env>/medium-replay.npz if exported with --with-medium-replay"
+    )
+    write_level("medium", medium_step, payload, medium_returns, {"selection": selection, "medium_replay": medium_replay})
+    if with_medium_replay:
         with open(run_dir / "medium_replay.npz", "rb") as source:
             write_with(target_dir / "medium-replay.npz", lambda stream: shutil.copyfileobj(source, stream))
         written.append(target_dir / "medium-replay.npz")

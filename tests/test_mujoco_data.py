@@ -529,7 +529,9 @@ def test_behaviour_training_resumes_and_exports(tmp_path):
         export_behaviours,
         read_evaluations,
         read_state,
+        select_medium,
         train_behaviour,
+        write_medium_replay,
     )
 
     config = BehaviourTrainingConfig(
@@ -576,6 +578,16 @@ def test_behaviour_training_resumes_and_exports(tmp_path):
     assert act(np.zeros((3, OBS_DIM), dtype=np.float32)).shape == (3, ACT_DIM)
     episodes = mujoco_data.collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path / "behaviours")
     assert sum(len(e["rewards"]) for e in episodes) == medium_step
+
+    # With an expert, medium is re-chosen against the expert's measured return, among the snapshots nearest to it
+    # by their training evaluations, and medium-replay is cut from the latest buffer to match.
+    target = float(np.median([e["return_mean"] for e in read_evaluations(run_dir)]))
+    step, _, returns = select_medium(run_dir, "Hopper-v5", target, episodes=2)
+    assert step in {e["step"] for e in read_evaluations(run_dir)} | {100} and returns.shape == (2,)
+    write_medium_replay(run_dir, 300)
+    with np.load(run_dir / "medium_replay.npz") as replay, np.load(run_dir / "buffer_step600.npz") as buffer:
+        assert len(replay["rewards"]) == 300
+        np.testing.assert_array_equal(replay["observations"], buffer["observations"][:300])
 
 
 def test_data_commands_nest_under_data():
