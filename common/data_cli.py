@@ -108,7 +108,12 @@ def _add_build_commands(subparsers) -> None:
     build.add_argument("--out", type=Path, default=None, help="partition directory (with --spec)")
     build.add_argument("--seed", type=int, default=0)
     build.add_argument("--num-envs", type=int, default=16, help="gymnasium vector envs stepped together")
-    build.add_argument("--action-noise", type=float, default=0.1, help="Gaussian noise std on medium/expert actions")
+    build.add_argument(
+        "--action-noise",
+        type=float,
+        default=None,
+        help="Gaussian noise std on medium/expert actions (default: expert 0, medium 0.1)",
+    )
     build.add_argument(
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
     )

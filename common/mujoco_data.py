@@ -47,6 +47,10 @@ D4RL_REFERENCE_RETURNS = {
 BEHAVIOURS_DIR = Path(__file__).resolve().parent.parent / "behaviours"
 DATASET_NAMESPACE = "fedora"  # our built datasets: fedora/<family>/<level>-v0, apart from Farama's mujoco/...
 PARTITION_MANIFEST = "manifest.json"
+# Gaussian action-noise std per level when none is given. The Hopper expert is fragile under noise: 0.05 already
+# makes some episodes fall (dataset return 2944 vs 3085 without), so expert data is collected noise-free and the
+# spread comes from the env's initial-state noise; medium keeps 0.1 for coverage.
+DEFAULT_ACTION_NOISE = {"expert": 0.0, "medium": 0.1}
 # The paper's client mixes (level -> number of clients).
 PAPER_MIXES = {
     "expert5-medium5": {"expert": 5, "medium": 5},
@@ -180,7 +184,7 @@ def collect_episodes(
     transitions: int,
     seed: int = 0,
     num_envs: int = 16,
-    action_noise: float = 0.1,
+    action_noise: float | None = None,
     behaviours_dir: str | Path | None = None,
     progress: bool = True,
 ) -> list[dict[str, np.ndarray]]:
@@ -201,8 +205,17 @@ def collect_episodes(
         torch.set_num_threads(threads)
 
 
+def level_action_noise(level: str, action_noise: float | None) -> float:
+    """The noise std a level is collected with: ``action_noise`` if given, else :data:`DEFAULT_ACTION_NOISE`."""
+    if level not in DEFAULT_ACTION_NOISE:
+        return 0.0  # random actions need none; medium-replay is replayed, not collected
+    return DEFAULT_ACTION_NOISE[level] if action_noise is None else float(action_noise)
+
+
 def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress):
     import gymnasium as gym
+
+    action_noise = level_action_noise(level, action_noise)
 
     policy = load_behaviour_policy(env_id, level, behaviours_dir, seed=seed)
     noise_rng = np.random.default_rng(seed + 1)
@@ -220,7 +233,7 @@ def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviour
     bar = _progress(transitions, f"{env_id} {level}", progress)
     while collected < transitions:
         actions = policy(observations)
-        if level != "random" and action_noise > 0:
+        if action_noise > 0:
             actions = np.clip(actions + action_noise * noise_rng.standard_normal(actions.shape), low, high)
         actions = actions.astype(envs.single_action_space.dtype)
         next_observations, rewards, terminations, truncations, infos = envs.step(actions)
@@ -384,7 +397,7 @@ def build_dataset(
     transitions: int,
     seed: int = 0,
     num_envs: int = 16,
-    action_noise: float = 0.1,
+    action_noise: float | None = None,
     root: str | Path | None = None,
     overwrite: bool = False,
     behaviours_dir: str | Path | None = None,
@@ -409,7 +422,8 @@ def _write_built(
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
-    noise = f", Gaussian action noise std {action_noise}" if level in ("medium", "expert") and action_noise else ""
+    action_noise = level_action_noise(level, action_noise)
+    noise = f", Gaussian action noise std {action_noise}" if action_noise else ""
     description = f"FEDORA {level} data for {env_id}: seed {seed}, {num_envs} vector envs{noise}"
     if level == "medium-replay":
         description = f"FEDORA medium-replay data for {env_id}: {medium_replay_path(env_id, behaviours_dir)}"
@@ -753,7 +767,7 @@ def build_partition(
     seed: int = 0,
     root: str | Path | None = None,
     num_envs: int = 16,
-    action_noise: float = 0.1,
+    action_noise: float | None = None,
     behaviours_dir: str | Path | None = None,
     progress: bool = True,
 ) -> Path:

@@ -289,6 +289,24 @@ def test_committed_random_manifests_exist():
         assert manifest["eval_episodes"] >= 10 and np.isfinite(manifest["return_mean"])
 
 
+def test_committed_hopper_policies_meet_their_levels():
+    expert = json.loads((REPO / "behaviours/Hopper-v5/expert.json").read_text())
+    medium = json.loads((REPO / "behaviours/Hopper-v5/medium.json").read_text())
+    assert expert["eval_episodes"] >= 10 and expert["return_mean"] >= 3000
+    assert 0.25 <= medium["return_mean"] / expert["return_mean"] <= 0.45  # "about one third"
+    assert medium["env_steps"] < expert["env_steps"] and medium["command"] == expert["command"]
+
+
+def test_action_noise_defaults_per_level():
+    def first_actions(level, **noise):
+        episodes = mujoco_data.collect_episodes("Hopper-v5", level, 40, seed=3, num_envs=2, progress=False, **noise)
+        return np.concatenate([e["actions"] for e in episodes])
+
+    np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.0))
+    np.testing.assert_array_equal(first_actions("medium"), first_actions("medium", action_noise=0.1))
+    assert not np.array_equal(first_actions("medium"), first_actions("medium", action_noise=0.0))
+
+
 # ----------------------------------------------------------------------------- bad input
 
 
