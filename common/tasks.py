@@ -4,6 +4,12 @@ A task's built-in datasets are collected once (seeded) into a cache directory
 and reused: client k of level L always gets the same transitions for the same
 seed. The level of each client is written only to the partition's
 ``manifest.json`` (for reporting); the client sees just its ``.npz`` file.
+
+The MuJoCo tasks (``hopper``, ``halfcheetah``, ``walker2d``) take their data
+from :mod:`common.mujoco_data` instead: whole episodes of the committed
+behaviour policies (``behaviours/<env>/``), stored as Minari datasets and cut
+into per-client partitions; their normalized score uses the references those
+policies' manifests record.
 """
 
 from __future__ import annotations
@@ -42,6 +48,12 @@ class Task:
     random_level: str  # normalized score 0
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     reference_episodes: int = 50
+    mujoco: bool = False  # data from common.mujoco_data: committed policies, Minari datasets, whole episodes
+
+    @property
+    def policy_levels(self) -> tuple[str, ...]:
+        """Levels that are a policy one can run (medium-replay is a replay buffer)."""
+        return tuple(level for level in self.levels if level != "medium-replay")
 
     def make_env(self) -> gym.Env:
         return gym.make(self.env_id, **self.env_kwargs)
@@ -59,11 +71,35 @@ def _turtlebot_behaviour(level: str, rng: np.random.Generator) -> BehaviourPolic
     return make_behaviour(level, rng)
 
 
+class _CommittedPolicy:
+    """A committed MuJoCo behaviour policy (``behaviours/<env>/<level>.pt``) acting on one observation."""
+
+    def __init__(self, env_id: str, level: str, rng: np.random.Generator) -> None:
+        from common.mujoco_data import load_behaviour_policy
+
+        self._act = load_behaviour_policy(env_id, level, seed=int(rng.integers(2**31)))
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        return self._act(np.asarray(observation, dtype=np.float32)[None])[0]
+
+
+def _mujoco_task(name: str, env_id: str) -> Task:
+    return Task(name, env_id, ("expert", "medium", "medium-replay", "random"),
+                lambda level, rng: _CommittedPolicy(env_id, level, rng),
+                expert_level="expert", random_level="random", mujoco=True)
+
+
 TASKS: dict[str, Task] = {
     "pendulum": Task("pendulum", "Pendulum-v1", ("expert", "degraded", "random"), _pendulum_behaviour,
                      expert_level="expert", random_level="random"),
     "turtlebot": Task("turtlebot", "fedora/TurtleBotNav-v0", ("collides", "fixed-avoid", "partial-avoid", "expert"),
                       _turtlebot_behaviour, expert_level="expert", random_level="collides"),
+    "hopper": _mujoco_task("hopper", "Hopper-v5"),
+    "halfcheetah": _mujoco_task("halfcheetah", "HalfCheetah-v5"),
+    "walker2d": _mujoco_task("walker2d", "Walker2d-v5"),
 }
 
 
@@ -140,6 +176,13 @@ def ensure_client_datasets(config: ExperimentConfig, progress: Callable[[str], N
     if unknown:
         raise ConfigError(f"config field 'client_mix' names unknown level(s) {', '.join(unknown)} for task "
                           f"{task.name!r}; valid levels: {', '.join(task.levels)}")
+    if task.mujoco:
+        from common.mujoco_data import build_partition
+
+        progress(f"building the {task.env_id} partition {dict(config.client_mix)}, {config.transitions_per_client} "
+                 "transitions per client (whole episodes; level datasets in $MINARI_DATASETS_PATH)")
+        return build_partition(task.env_id, dict(config.client_mix), config.transitions_per_client, directory,
+                               seed=config.seed)
     directory.parent.mkdir(parents=True, exist_ok=True)
     building = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
     try:
@@ -171,8 +214,13 @@ def load_client_dataset(directory: Path, client_index: int) -> TransitionDataset
 
 
 def reference_returns(config: ExperimentConfig) -> tuple[float, float]:
-    """(random, expert) behaviour returns for the normalized score, measured once and cached."""
+    """(random, expert) behaviour returns for the normalized score, measured once and cached (MuJoCo tasks:
+    the committed policies' manifests)."""
     task = get_task(config.task)
+    if task.mujoco:
+        from common.mujoco_data import reference_returns as committed_references
+
+        return committed_references(task.env_id)
     path = default_data_dir(config) / task.name / "reference_returns.json"
     if path.is_file():
         cached = json.loads(path.read_text())

@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--obs-dim", type=int, default=11)
     bench.add_argument("--action-dim", type=int, default=3)
 
-    behaviours = commands.add_parser("behaviours", help="measure the built-in behaviour policies' returns")
+    behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default="pendulum")
     behaviours.add_argument("--episodes", type=int, default=100)
 
@@ -117,7 +117,7 @@ def behaviours_command(args: argparse.Namespace) -> int:
     from common.tasks import get_task
 
     task = get_task(args.task)
-    for level in task.levels:
+    for level in task.policy_levels:
         stats = evaluate_behaviour(task, level, args.episodes, seed=0)
         print(f"{task.name} {level:>14}: return {stats['mean_return']:9.2f} ± {stats['std_return']:7.2f}, "
               f"success {stats['success_rate']:.0%}, collision {stats['collision_rate']:.0%} "

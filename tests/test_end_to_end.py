@@ -85,3 +85,16 @@ def test_bad_config_gives_one_clear_line(tmp_path):
     assert process.returncode == 2
     assert process.stderr.strip().startswith("fedora: --set: unknown field(s) roundz; valid fields:")
     assert "Traceback" not in process.stderr
+
+
+def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path, monkeypatch):
+    """configs/hopper-expert-medium.yaml end to end, shrunk: the partition is built on first use from the
+    committed Hopper expert and medium policies (Minari level datasets in $MINARI_DATASETS_PATH)."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    process, run_dir = run_fedora(tmp_path, str(REPO / "configs/hopper-expert-medium.yaml"), "--set", "rounds=1",
+                                  "--set", "client_mix={expert: 1, medium: 1}", "--set", "eval_every=1")
+    summary = check_run_dir(run_dir, rounds=1)
+    assert summary["task"] == "hopper" and "normalized score" in process.stdout
+    manifest = json.loads((next((tmp_path / "data" / "hopper").glob("*")) / "manifest.json").read_text())
+    assert [c["level"] for c in manifest["clients"]] == ["expert", "medium"]
+    assert (tmp_path / "minari/fedora/hopper/expert-v0/data/metadata.json").is_file()
