@@ -1,6 +1,8 @@
 """Experiment configuration: one flat, typed dataclass, loaded from YAML with CLI overrides.
 
-Defaults are the paper's settings (Appendix "Experimental Setup"). The algorithm
+Defaults are the paper's settings (Appendix "Experimental Setup") on the embedded
+default task, the paper's TurtleBot navigation (20 clients, 5 per behaviour, 300
+transitions each; ``configs/turtlebot.yaml`` spells it out). The algorithm
 preset (``fedora``, ``fed-a``, ...) fills every switch left as ``None``; the
 resolved config, with no ``None`` left, is what every run writes next to its
 results and what the server sends to clients.
@@ -30,19 +32,21 @@ class ConfigError(ValueError):
 @dataclass
 class ExperimentConfig:
     # --- experiment ---
-    name: str = "pendulum-fedora"  # run name prefix and summary label
-    task: str = "pendulum"  # key in common.tasks.TASKS
+    name: str = "turtlebot-fedora"  # run name prefix and summary label
+    task: str = "turtlebot"  # key in common.tasks.TASKS
     algorithm: str = "fedora"  # one of ALGORITHMS
     seed: int = 0
 
     # --- clients and their private data ---
-    client_mix: dict[str, int] = field(default_factory=lambda: {"expert": 2, "degraded": 2, "random": 2})
-    transitions_per_client: int = 2000  # |D_i| for every client
+    client_mix: dict[str, int] = field(
+        default_factory=lambda: {"collides": 5, "fixed-avoid": 5, "partial-avoid": 5, "expert": 5}
+    )
+    transitions_per_client: int = 300  # |D_i| for every client
     data_dir: str = ""  # where built datasets are cached; "" = $FEDORA_DATA_DIR or ~/.cache/fedora/datasets
     partition_dir: str = ""  # a prebuilt partition (client_000.npz ..., manifest.json); "" = build from client_mix
 
     # --- federation ---
-    rounds: int = 30
+    rounds: int = 60
     clients_per_round: int = 0  # |N_t|, sampled uniformly from the N clients each round; 0 = all
     local_epochs: int = 20  # K = local_epochs * floor(|D_i| / batch_size) local steps
     round_timeout_s: float = 600.0  # a round closes after this long with whichever replies arrived
@@ -78,8 +82,8 @@ class ExperimentConfig:
     max_client_weight: float = 1.0  # cap on any single w_i; 1.0 = no cap
 
     # --- evaluation (reporting only: nothing trains from the environment) ---
-    eval_every: int = 1  # evaluate the federated policy every k rounds
-    eval_episodes: int = 10
+    eval_every: int = 5  # evaluate the federated policy every k rounds
+    eval_episodes: int = 20
     final_eval_episodes: int = 20
 
     # --- runtime ---

@@ -36,7 +36,8 @@ from common.turtlebot import (
 )
 
 BEHAVIOUR_LEVELS = ("collides", "fixed-avoid", "partial-avoid", "expert")
-ACTION_NOISE_STD = 0.1  # Gaussian noise on the [-1, 1] actions
+ACTION_NOISE_STD = 0.2  # Gaussian noise on the [-1, 1] actions: wide enough that the data show the critic what
+# steering away does (0.1 left FEDORA wandering for ~20 more rounds on seed 2)
 HEADING_GAIN = 1.6  # 1/s, ω = gain · heading error (saturates at OMEGA_MAX); gain · DT = 0.8 < 1: no overshoot
 CLEARANCE = ROBOT_RADIUS + 0.1  # m, how far the robot's centre keeps from every LIDAR return
 DETOUR_LATERAL = 0.4  # m, fixed-avoid's detour waypoint sits this far left of the segment's midpoint

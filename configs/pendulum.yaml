@@ -8,3 +8,6 @@ client_mix: {expert: 2, degraded: 2, random: 2}
 transitions_per_client: 2000
 rounds: 30
 local_epochs: 20
+eval_every: 1
+eval_episodes: 10
+final_eval_episodes: 20

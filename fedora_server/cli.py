@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--action-dim", type=int, default=3)
 
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
-    behaviours.add_argument("task", nargs="?", default="pendulum")
+    behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task)
     behaviours.add_argument("--episodes", type=int, default=100)
 
     try:

@@ -332,7 +332,8 @@ def test_prepare_experiment_writes_a_config_and_one_dataset_per_client(tmp_path)
     import yaml
 
     printed = subprocess.run([sys.executable, str(DEPLOY / "prepare-experiment.py"), "--out", str(tmp_path / "srv"),
-                              "--set", "client_mix={expert: 1, random: 1}", "--set", "transitions_per_client=200",
+                              "--set", "task=pendulum", "--set", "client_mix={expert: 1, random: 1}",
+                              "--set", "transitions_per_client=200",
                               "--set", "rounds=2"], capture_output=True, text=True, timeout=180, check=True).stdout
     lines = dict(line.split(": ", 1) for line in printed.splitlines())
     config = yaml.safe_load((tmp_path / "srv" / "config.yaml").read_text())

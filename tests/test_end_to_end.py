@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-TINY = ["rounds=2", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1, random: 1}",
+TINY = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1, random: 1}",
         "hidden_sizes=32,32", "eval_episodes=2", "final_eval_episodes=2", "batch_size=64"]
 
 
@@ -92,7 +92,8 @@ def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path
     committed Hopper expert and medium policies (Minari level datasets in $MINARI_DATASETS_PATH)."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     process, run_dir = run_fedora(tmp_path, str(REPO / "configs/hopper-expert-medium.yaml"), "--set", "rounds=1",
-                                  "--set", "client_mix={expert: 1, medium: 1}", "--set", "eval_every=1")
+                                  "--set", "task=hopper", "--set", "client_mix={expert: 1, medium: 1}",
+                                  "--set", "eval_every=1")
     summary = check_run_dir(run_dir, rounds=1)
     assert summary["task"] == "hopper" and "normalized score" in process.stdout
     manifest = json.loads((next((tmp_path / "data" / "hopper").glob("*")) / "manifest.json").read_text())

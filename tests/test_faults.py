@@ -24,7 +24,7 @@ DEADLINE_S = 240
 
 
 def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
-    return load_config(None, [f"rounds={rounds}", "local_epochs=1", "transitions_per_client=300",
+    return load_config(None, ["task=pendulum", f"rounds={rounds}", "local_epochs=1", "transitions_per_client=300",
                               f"client_mix={{expert: {clients - 1}, random: 1}}", "hidden_sizes=32,32",
                               "batch_size=64", "eval_episodes=1", "final_eval_episodes=1", "round_timeout_s=45",
                               f"data_dir={tmp_path / 'data'}", f"output_dir={tmp_path / 'runs'}"])

@@ -31,7 +31,7 @@ class NamedProxy(ClientProxy):
 
 
 def make_strategy(tmp_path, **overrides) -> FedoraStrategy:
-    config = load_config(None, ["hidden_sizes=8,8", "client_mix={expert: 2, random: 2}", "rounds=3",
+    config = load_config(None, ["task=pendulum", "hidden_sizes=8,8", "client_mix={expert: 2, random: 2}", "rounds=3",
                                 *[f"{k}={v}" for k, v in overrides.items()]])
     recorder = RunRecorder(tmp_path, config, (-1200.0, -150.0))
     server = FederatedServer(config, get_task("pendulum"), SPEC, recorder, *initial_vectors(SPEC, 0))

@@ -318,9 +318,11 @@ def test_behaviour_actions_in_action_space():
 
 
 def _scene_rates(level: str, along: float, lateral: float, episodes: int = 15) -> tuple[float, float]:
-    """Success and collision rates with the obstacle at (along, lateral) of random start-goal segments."""
+    """Success and collision rates with the obstacle at (along, lateral) of random start-goal segments. The
+    controller's own failure mode, under light action noise (0.1): the datasets' wider noise (ACTION_NOISE_STD)
+    blurs it on purpose; the random-scene statistics below use that."""
     rng = np.random.default_rng(7)
-    env, policy = TurtleBotNavEnv(), make_behaviour(level, rng)
+    env, policy = TurtleBotNavEnv(), make_behaviour(level, rng, noise_std=0.1)
     results = []
     for _ in range(episodes):
         base = tb.sample_scene(rng)
