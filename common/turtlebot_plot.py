@@ -109,3 +109,26 @@ def plot_run_trajectories(path: str | Path, learned: Mapping[str, Policy], seed:
         policies[f"behaviour: {level}"] = behaviour
     policies.update(learned)
     plot_trajectories(DEMO_SCENE, policies, path, title="paths from one start, goal and obstacle")
+
+
+def plot_compared_runs(run_dirs: list[Path], path: str | Path) -> list[str]:
+    """The behaviours and the final policy (``policy.npz``) of each finished TurtleBot run, FEDORA and baselines
+    alike, from :data:`DEMO_SCENE`; returns the labels drawn. A run that is not a finished TurtleBot run is an
+    error naming its directory and the missing or wrong field."""
+    import yaml
+
+    from common.config import ConfigError
+    from common.reporting import numpy_policy
+
+    learned: dict[str, Policy] = {}
+    for run_dir in map(Path, run_dirs):
+        config_file, policy_file = run_dir / "config.yaml", run_dir / "policy.npz"
+        if not config_file.is_file() or not policy_file.is_file():
+            raise ConfigError(f"{run_dir}: not a finished run (needs config.yaml and policy.npz)")
+        config = yaml.safe_load(config_file.read_text()) or {}
+        if config.get("task") != "turtlebot":
+            raise ConfigError(f"{config_file}: field 'task' = {config.get('task')!r}; expected 'turtlebot'")
+        label = f"learned: {config.get('algorithm')} (seed {config.get('seed')})"
+        learned[label if label not in learned else f"{label} {run_dir.name}"] = numpy_policy(policy_file)
+    plot_run_trajectories(path, learned)
+    return list(learned)

@@ -3,6 +3,7 @@
   fedora run [CONFIG.yaml] [--set key=value ...] [--processes]   the main job
   fedora bench [--steps N] [--device cpu|cuda] [--threads N]     local-update steps/s
   fedora behaviours [TASK]                                       behaviour policies' own returns
+  fedora trajectories RUN_DIR ... [--out PNG]                    TurtleBot paths of several runs' policies
 """
 
 from __future__ import annotations
@@ -47,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task)
     behaviours.add_argument("--episodes", type=int, default=100)
+
+    trajectories = commands.add_parser(
+        "trajectories", help="TurtleBot: one trajectory plot of the behaviours and several runs' final policies")
+    trajectories.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
+                              help="finished TurtleBot runs (FEDORA and baselines) to draw together")
+    trajectories.add_argument("--out", type=Path, default=Path("trajectories-compared.png"))
 
     try:
         from common.data_cli import add_data_commands
@@ -125,11 +132,20 @@ def behaviours_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def trajectories_command(args: argparse.Namespace) -> int:
+    from common.turtlebot_plot import plot_compared_runs
+
+    labels = plot_compared_runs(args.run_dirs, args.out)
+    print(f"{args.out}: behaviours and {', '.join(labels)}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM unwinds like Ctrl-C, so the launcher's cleanup stops every process it started.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     args = build_parser().parse_args(argv)
-    handlers = {"run": run_command, "bench": bench_command, "behaviours": behaviours_command}
+    handlers = {"run": run_command, "bench": bench_command, "behaviours": behaviours_command,
+                "trajectories": trajectories_command}
     try:
         if args.command in handlers:
             return handlers[args.command](args)

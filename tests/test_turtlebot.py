@@ -386,3 +386,29 @@ def test_plot_writes_png_atomically(tmp_path):
     assert path.ndim == 2 and path.shape[1] == 2
     np.testing.assert_allclose(path[0], [0.0, 0.0])
     assert np.all(np.abs(path[-1] - scene.goal) <= tb.GOAL_THRESHOLD)
+
+
+def test_compared_runs_plot_draws_each_finished_run(tmp_path):
+    import yaml
+
+    from common.config import ConfigError
+    from common.fedora import ModelSpec
+    from common.reporting import export_policy
+    from common.turtlebot_plot import plot_compared_runs
+
+    spec = ModelSpec(TurtleBotNavEnv().observation_space.shape[0], 2, 1.0, (8, 8))
+    run_dirs = []
+    for algorithm in ("fedora", "centralized"):
+        run_dir = tmp_path / algorithm
+        run_dir.mkdir()
+        (run_dir / "config.yaml").write_text(yaml.safe_dump({"task": "turtlebot", "algorithm": algorithm, "seed": 3}))
+        export_policy(run_dir, spec.actor())
+        run_dirs.append(run_dir)
+    labels = plot_compared_runs(run_dirs, tmp_path / "compared.png")
+    assert labels == ["learned: fedora (seed 3)", "learned: centralized (seed 3)"]
+    assert (tmp_path / "compared.png").read_bytes()[:4] == b"\x89PNG"
+    (run_dirs[1] / "config.yaml").write_text(yaml.safe_dump({"task": "pendulum"}))
+    with pytest.raises(ConfigError, match="config.yaml: field 'task' = 'pendulum'"):
+        plot_compared_runs(run_dirs, tmp_path / "other.png")
+    with pytest.raises(ConfigError, match="not a finished run"):
+        plot_compared_runs([tmp_path], tmp_path / "other.png")
