@@ -47,10 +47,12 @@ D4RL_REFERENCE_RETURNS = {
 BEHAVIOURS_DIR = Path(__file__).resolve().parent.parent / "behaviours"
 DATASET_NAMESPACE = "fedora"  # our built datasets: fedora/<family>/<level>-v0, apart from Farama's mujoco/...
 PARTITION_MANIFEST = "manifest.json"
-# Gaussian action-noise std per level when none is given. The Hopper expert is fragile under noise: 0.05 already
-# makes some episodes fall (dataset return 2944 vs 3085 without), so expert data is collected noise-free and the
-# spread comes from the env's initial-state noise; medium keeps 0.1 for coverage.
-DEFAULT_ACTION_NOISE = {"expert": 0.0, "medium": 0.1}
+# Gaussian action-noise std per level when none is given, chosen on Hopper-v5 (28k-transition builds): the expert
+# is fragile under noise (dataset return 3085 noise-free, 2944 at 0.05, 2762 at 0.1), so expert data are collected
+# noise-free and their spread comes from the env's initial-state noise; the medium policy falls at varied times by
+# itself and noise 0.1 *raises* its return (1158 noise-free, 1154 at 0.05, 1325 at 0.1: 0.43 of the expert's), so
+# medium keeps a light 0.05 for action coverage and stays near a third of the expert (0.37).
+DEFAULT_ACTION_NOISE = {"expert": 0.0, "medium": 0.05}
 # The paper's client mixes (level -> number of clients).
 PAPER_MIXES = {
     "expert5-medium5": {"expert": 5, "medium": 5},

@@ -303,7 +303,7 @@ def test_action_noise_defaults_per_level():
         return np.concatenate([e["actions"] for e in episodes])
 
     np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.0))
-    np.testing.assert_array_equal(first_actions("medium"), first_actions("medium", action_noise=0.1))
+    np.testing.assert_array_equal(first_actions("medium"), first_actions("medium", action_noise=0.05))
     assert not np.array_equal(first_actions("medium"), first_actions("medium", action_noise=0.0))
 
 
