@@ -20,9 +20,9 @@ from typing import Any
 
 import yaml
 
-ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "centralized", "individual")
+ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl", "centralized", "individual")
 WEIGHTINGS = ("fedora", "dataset-size", "uniform")
-FEDERATED_ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox")
+FEDERATED_ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl")
 
 
 class ConfigError(ValueError):
@@ -74,6 +74,7 @@ class ExperimentConfig:
     federated_proximal: float | None = None  # alpha_fed on ||pi(s) - pi_fed(s)||^2
     previous_proximal: float | None = None  # alpha_prev on ||pi(s) - pi_prev(s)||^2
     local_decay: bool | None = None  # decay the TD3-BC local loss by delta
+    personal_actor_layers: int | None = None  # last k actor layers stay client-specific, not federated (HDAFL)
     fedprox_mu: float = 1.0  # proximal weight of the fed-ac-prox baseline
 
     # --- trust guard (off by default: plain FEDORA trusts each client's self-reported J_i) ---
@@ -103,17 +104,22 @@ class ExperimentConfig:
 
 ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
     "fedora": dict(weighting="fedora", federate_critic=True, optimistic_critic=True,
-                   federated_proximal=1.0, previous_proximal=1.0, local_decay=True),
+                   federated_proximal=1.0, previous_proximal=1.0, local_decay=True, personal_actor_layers=0),
     "fed-a": dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
-                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
     "fed-ac": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
-                   federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+                   federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
     "fed-ac-prox": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
-                        federated_proximal="fedprox_mu", previous_proximal=0.0, local_decay=False),
+                        federated_proximal="fedprox_mu", previous_proximal=0.0, local_decay=False,
+                        personal_actor_layers=0),
+    # HDAFL (Yang et al. 2020) as the paper extends it: TD3-BC clients, the actor split into a generic body that
+    # is federated (FedAvg) and a client-specific output layer that is not; the critic stays local.
+    "hdafl": dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
+                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=1),
     "centralized": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
-                        federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+                        federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
     "individual": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
-                       federated_proximal=0.0, previous_proximal=0.0, local_decay=False),
+                       federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
 }
 
 
@@ -244,6 +250,8 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
                  "torch_threads", "parallel_clients"):
         require(getattr(config, name) >= 1, name, "an integer >= 1")
     require(config.eval_episodes >= 0 and config.final_eval_episodes >= 1, "final_eval_episodes", ">= 1")
+    require(0 <= config.personal_actor_layers <= len(config.hidden_sizes), "personal_actor_layers",
+            f"between 0 and {len(config.hidden_sizes)} (at least the first actor layer is federated)")
     require(0.0 < config.decay_rate <= 1.0, "decay_rate", "in (0, 1]")
     require(0.0 <= config.discount < 1.0, "discount", "in [0, 1)")
     require(0.0 < config.tau <= 1.0, "tau", "in (0, 1]")

@@ -63,6 +63,7 @@ class LocalObjective:
     previous_proximal: float  # alpha_prev
     local_decay: bool
     decay_rate: float  # delta
+    personal_actor_layers: int  # last k actor layers kept local, never taken from pi_fed (HDAFL); 0 = none
     td3bc_alpha: float
     discount: float
     tau: float
@@ -79,6 +80,7 @@ class LocalObjective:
             previous_proximal=float(config.previous_proximal or 0.0),
             local_decay=bool(config.local_decay),
             decay_rate=config.decay_rate,
+            personal_actor_layers=int(config.personal_actor_layers or 0),
             td3bc_alpha=config.td3bc_alpha,
             discount=config.discount,
             tau=config.tau,
@@ -162,7 +164,7 @@ class LocalLearner:
                   local_steps: int) -> RoundReport:
         """Start from pi_fed (and Q_fed unless the critic stays local), train, measure, decay."""
         unpack_into(self.federated_actor, federated_actor)
-        unpack_into(self.actor, federated_actor)
+        self.start_actor_from(federated_actor)
         if federated_critic is not None:
             unpack_into(self.federated_critic, federated_critic)
             unpack_into(self.critic, federated_critic)
@@ -188,6 +190,15 @@ class LocalLearner:
             local_steps=local_steps,
             **losses,
         )
+
+    def start_actor_from(self, federated_actor: np.ndarray) -> None:
+        """pi_i <- pi_fed, except the client-specific last layers (HDAFL), which keep their local weights
+        from the previous round (in round one they too start from pi_fed)."""
+        personal = self.actor.last_layers(self.objective.personal_actor_layers) if self.rounds_done else []
+        kept = [copy.deepcopy(layer.state_dict()) for layer in personal]
+        unpack_into(self.actor, federated_actor)
+        for layer, state in zip(personal, kept):
+            layer.load_state_dict(state)
 
     @torch.no_grad()
     def policy_value(self, actor: Actor, critic: TwinCritic) -> float:

@@ -29,6 +29,11 @@ class Actor(nn.Module):
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return self.max_action * torch.tanh(self.net(observations))
 
+    def last_layers(self, count: int) -> list[nn.Linear]:
+        """The last ``count`` linear layers: the client-specific part when the actor is split (HDAFL)."""
+        linear = [module for module in self.net if isinstance(module, nn.Linear)]
+        return linear[len(linear) - count:] if count > 0 else []
+
 
 class EnsembleLinear(nn.Module):
     """``members`` independent linear layers evaluated with one batched matmul."""

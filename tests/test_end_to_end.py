@@ -53,12 +53,13 @@ def no_flower_process_left(run_dir: Path) -> None:
             continue
 
 
-def test_simulation_runtime_runs_a_tiny_federation(tmp_path):
-    process, run_dir = run_fedora(tmp_path)
+@pytest.mark.parametrize("algorithm", ["fedora", "hdafl"])
+def test_simulation_runtime_runs_a_tiny_federation(tmp_path, algorithm):
+    process, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}")
     summary = check_run_dir(run_dir, rounds=2)
     assert "round   2/2" in process.stdout and "normalized score" in process.stdout
     assert str(run_dir) in process.stdout.splitlines()[-1]
-    assert summary["algorithm"] == "fedora"
+    assert summary["algorithm"] == algorithm
     no_flower_process_left(run_dir)
 
 

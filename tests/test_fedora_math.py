@@ -201,6 +201,34 @@ def test_fed_a_keeps_the_critic_local():
     assert pack(learner.critic).shape == before.shape
 
 
+def test_hdafl_federates_the_actor_body_and_keeps_the_output_layer_local():
+    learner = make_learner(algorithm="hdafl")
+    actor, _ = initial_vectors(SPEC, seed=1)
+    learner.run_round(actor, None, local_steps=4)  # round one starts wholly from pi_fed
+    head = [p.detach().clone() for p in learner.actor.last_layers(1)[0].parameters()]
+    other_actor, _ = initial_vectors(SPEC, seed=2)
+    learner.start_actor_from(other_actor)
+    federated = SPEC.actor()
+    unpack_into(federated, other_actor)
+    body, federated_body = learner.actor.net[:-1], federated.net[:-1]
+    for mine, theirs in zip(body.parameters(), federated_body.parameters()):
+        assert torch.equal(mine, theirs)  # the generic part is pi_fed's
+    for mine, kept in zip(learner.actor.last_layers(1)[0].parameters(), head):
+        assert torch.equal(mine, kept)  # the client-specific part is still the client's own
+    fedora = make_learner()
+    fedora.run_round(actor, initial_vectors(SPEC, seed=1)[1], local_steps=1)
+    fedora.start_actor_from(other_actor)
+    np.testing.assert_array_equal(pack(fedora.actor), other_actor)  # FEDORA takes all of pi_fed
+
+
+def test_hdafl_preset_and_layer_range():
+    config = resolve(ExperimentConfig(algorithm="hdafl"))
+    assert config.personal_actor_layers == 1 and not config.federate_critic and config.weighting == "dataset-size"
+    assert resolve(ExperimentConfig()).personal_actor_layers == 0
+    with pytest.raises(ValueError, match="personal_actor_layers"):
+        resolve(ExperimentConfig(algorithm="hdafl", personal_actor_layers=3, hidden_sizes=(8, 8)))
+
+
 def test_learner_state_round_trips_through_bytes():
     learner = make_learner()
     learner.run_round(*initial_vectors(SPEC, seed=0), local_steps=4)
