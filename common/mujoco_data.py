@@ -47,12 +47,13 @@ D4RL_REFERENCE_RETURNS = {
 BEHAVIOURS_DIR = Path(__file__).resolve().parent.parent / "behaviours"
 DATASET_NAMESPACE = "fedora"  # our built datasets: fedora/<family>/<level>-v0, apart from Farama's mujoco/...
 PARTITION_MANIFEST = "manifest.json"
-# Gaussian action-noise std per level when none is given, chosen on Hopper-v5 (28k-transition builds): the expert
-# is fragile under noise (dataset return 3085 noise-free, 2944 at 0.05, 2762 at 0.1), so expert data are collected
-# noise-free and their spread comes from the env's initial-state noise; the medium policy falls at varied times by
-# itself and noise 0.1 *raises* its return (1158 noise-free, 1154 at 0.05, 1325 at 0.1: 0.43 of the expert's), so
-# medium keeps a light 0.05 for action coverage and stays near a third of the expert (0.37).
-DEFAULT_ACTION_NOISE = {"expert": 0.0, "medium": 0.05}
+# Gaussian action-noise std per level when none is given, chosen on Hopper-v5 (28k-transition builds). The TD3
+# expert is fragile under noise (dataset return 3085 noise-free, 3078 at 0.03, 2944 at 0.05, 2762 at 0.1), yet
+# noise-free data teach an offline learner nothing about recovering: centralized TD3-BC, 100k steps on 50k expert
+# transitions, ended at 34.8 normalized on noise-free data (evaluations swinging 31-93) and at 100.1 on 0.03 data.
+# The medium policy falls at varied times by itself and noise 0.1 *raises* its return (1158 noise-free, 1154 at
+# 0.05, 1325 at 0.1: 0.43 of the expert's), so it gets 0.05 and stays near a third of the expert (0.37).
+DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
 # The paper's client mixes (level -> number of clients).
 PAPER_MIXES = {
     "expert5-medium5": {"expert": 5, "medium": 5},

@@ -100,7 +100,8 @@ def run_command(args: argparse.Namespace) -> int:
 def print_summary(config: ExperimentConfig, run_dir: Path) -> None:
     summary = json.loads((run_dir / "summary.json").read_text())
     print(f"\n{config.algorithm} on {config.task}: {summary['rounds']} rounds in {summary['wall_time_s']:.0f} s")
-    print(f"final federated policy over {summary['final_eval_episodes']} episodes: return "
+    policy = "federated policy" if config.federated else "policy"
+    print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
           f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
           f"{summary['final_normalized_score']:.1f}")
     if config.task == "turtlebot":

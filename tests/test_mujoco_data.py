@@ -302,7 +302,7 @@ def test_action_noise_defaults_per_level():
         episodes = mujoco_data.collect_episodes("Hopper-v5", level, 40, seed=3, num_envs=2, progress=False, **noise)
         return np.concatenate([e["actions"] for e in episodes])
 
-    np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.0))
+    np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.03))
     np.testing.assert_array_equal(first_actions("medium"), first_actions("medium", action_noise=0.05))
     assert not np.array_equal(first_actions("medium"), first_actions("medium", action_noise=0.0))
 
