@@ -316,10 +316,8 @@ def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bo
             for stale in (f"buffer_step{previous}.npz", f"model_step{previous}.zip"):
                 (run_dir / stale).unlink(missing_ok=True)
 
-    def evaluate() -> dict:
-        step = int(model.num_timesteps)
-        payload = export_actor(model, config.env_id)
-        write_with(run_dir / "actors" / f"step{step}.pt", lambda stream: torch.save(payload, stream))
+    def measure(payload: dict, step: int, log_name: str) -> dict:
+        """Evaluate an actor snapshot on the training evaluation seed and append the record to ``log_name``."""
         returns = evaluate_policy(actor_from_payload(payload), config.env_id, eval_episodes, seed=10_000)
         record = {
             "step": step,
@@ -328,8 +326,15 @@ def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bo
             "episodes": eval_episodes,
             "time": time.time(),
         }
-        with open(run_dir / "evaluations.jsonl", "a") as log:
+        with open(run_dir / log_name, "a") as log:
             log.write(json.dumps(record) + "\n")
+        return record
+
+    def evaluate() -> dict:
+        step = int(model.num_timesteps)
+        payload = export_actor(model, config.env_id)
+        write_with(run_dir / "actors" / f"step{step}.pt", lambda stream: torch.save(payload, stream))
+        record = measure(payload, step, "evaluations.jsonl")
         if state["medium_step"] is None and record["return_mean"] >= medium_target:
             take_medium(record)
         for stale in (run_dir / "actors" / "fine").glob("step*.pt"):  # fine snapshots serve only the search
@@ -345,17 +350,7 @@ def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bo
         lower = previous[0]["step"] if previous else 0
         for path in sorted((run_dir / "actors" / "fine").glob("step*.pt"), key=lambda p: int(p.stem[4:])):
             if lower < int(path.stem[4:]) < crossing["step"]:
-                payload = torch.load(path, weights_only=False)
-                returns = evaluate_policy(actor_from_payload(payload), config.env_id, eval_episodes, seed=10_000)
-                record = {
-                    "step": int(path.stem[4:]),
-                    "return_mean": float(returns.mean()),
-                    "return_std": float(returns.std()),
-                    "episodes": eval_episodes,
-                    "time": time.time(),
-                }
-                with open(run_dir / "medium_search.jsonl", "a") as log:
-                    log.write(json.dumps(record) + "\n")
+                record = measure(torch.load(path, weights_only=False), int(path.stem[4:]), "medium_search.jsonl")
                 os.replace(path, run_dir / "actors" / path.name)  # keep it beside the regular snapshots
                 candidates.append(record)
         chosen = min(candidates, key=lambda e: abs(np.log(max(e["return_mean"], 1.0) / medium_target)))
