@@ -27,9 +27,10 @@ def main(argv: list[str] | None = None) -> int:
                              "output_dir to OUT/runs")
     args = parser.parse_args(argv)
 
-    from common.config import ConfigError, load_config
-    from common.reporting import write_resolved_config
-    from common.tasks import client_dataset_path, ensure_client_datasets, reference_returns
+    from common.data.partitions import client_dataset_path, client_name
+    from common.runs.config import ConfigError, load_config
+    from common.runs.datasets import ensure_partition, reference_returns
+    from common.runs.recorder import write_resolved_config
 
     out = args.out.expanduser().resolve()
     overrides = list(args.overrides)
@@ -42,12 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"prepare-experiment: {error}", file=sys.stderr)
         return 2
-    partition = ensure_client_datasets(config, progress=lambda line: print(line, file=sys.stderr))
+    partition = ensure_partition(config, progress=lambda line: print(line, file=sys.stderr))
     reference_returns(config)  # measured once now rather than inside the first round
     write_resolved_config(out, config)
     print(f"config: {out / 'config.yaml'} ({config.num_clients} clients: start that many SuperNodes)")
     for index in range(config.num_clients):
-        print(f"client-{index:03d}: {client_dataset_path(partition, index)}")
+        print(f"{client_name(index)}: {client_dataset_path(partition, index)}")
     return 0
 
 

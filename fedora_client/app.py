@@ -11,7 +11,6 @@ state across SuperNode restarts).
 from __future__ import annotations
 
 import logging
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +18,20 @@ import torch
 from flwr.client import ClientApp, NumPyClient
 from flwr.common import ConfigRecord, Context
 
-from common.atomic import write_with
-from common.config import ExperimentConfig, from_json
-from common.data import TransitionDataset, check_matches_model, load_npz
-from common.fedora import LocalLearner, LocalObjective, ModelSpec, local_steps_per_round
-from common.tasks import client_dataset_path, partition_dir
-from common.torch_runtime import training_device
+from common.algorithm.device import training_device
+from common.algorithm.learner import LocalLearner, ModelSpec
+from common.algorithm.report import ClientReport
+from common.data.partitions import client_dataset_path, client_name
+from common.data.transitions import TransitionDataset, check_matches_model, load_npz
+from common.files import write_with
+from common.runs.config import (
+    ExperimentConfig,
+    from_json,
+    local_steps,
+    objective,
+    partition_dir,
+)
+from common.seeds import client_seed
 
 STATE_KEY = "fedora"
 log = logging.getLogger("fedora.client")
@@ -36,7 +43,7 @@ class FedoraClient(NumPyClient):
     def __init__(self, context: Context) -> None:
         self.context = context
         self.node_config = dict(context.node_config)
-        self.name = str(self.node_config.get("client-name") or f"client-{self.node_config.get('partition-id', 0):03}")
+        self.name = str(self.node_config.get("client-name") or client_name(int(self.node_config.get("partition-id", 0))))
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
         experiment = from_json(str(config["experiment"]))
@@ -49,21 +56,9 @@ class FedoraClient(NumPyClient):
             raise ValueError(f"{self.name}: server model layout {config['actor-fingerprint']}, "
                              f"{config['critic-fingerprint']} does not match this client's {expected}")
         federated_critic = parameters[1] if experiment.federate_critic else None
-        report = learner.run_round(parameters[0], federated_critic, local_steps_per_round(experiment, len(dataset)))
+        update = learner.run_round(parameters[0], federated_critic, local_steps(experiment, len(dataset)))
         self.save_learner(learner)
-        metrics = {
-            "client-name": self.name,
-            "policy-value": report.policy_value,
-            "federated-policy-value": report.federated_policy_value,
-            "local-decay": report.local_decay,
-            "local-steps": report.local_steps,
-            "critic-loss": report.critic_loss,
-            "actor-loss": report.actor_loss,
-            "bc-loss": report.bc_loss,
-            "actor-fingerprint": expected[0],
-            "critic-fingerprint": expected[1],
-        }
-        return [report.actor_vector, report.critic_vector], len(dataset), metrics
+        return ClientReport(self.name, len(dataset), update, *expected).to_wire()
 
     def dataset_path(self, experiment: ExperimentConfig) -> Path:
         if self.node_config.get("dataset-path"):
@@ -73,9 +68,8 @@ class FedoraClient(NumPyClient):
     def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float) -> LocalLearner:
         torch.set_num_threads(experiment.torch_threads)
         spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
-        seed = experiment.seed * 1_000_003 + zlib.crc32(self.name.encode()) % 1_000_003
-        learner = LocalLearner(spec, LocalObjective.from_config(experiment), dataset, experiment.actor_lr,
-                               experiment.critic_lr, training_device(experiment.device), seed)
+        learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
+                               training_device(experiment.device), client_seed(experiment.seed, self.name))
         saved = self.saved_state()
         if saved is not None:
             learner.load_state_bytes(saved)

@@ -16,12 +16,10 @@ from flwr.common import Context
 from flwr.common.logger import log
 from flwr.server import ServerApp, ServerAppComponents, ServerConfig
 
-from common.config import ConfigError, ExperimentConfig, load_config
-from common.federation import FederatedServer, load_checkpoint
-from common.fedora import initial_vectors
-from common.reporting import RunRecorder, write_resolved_config
-from common.runs import client_levels_by_name, new_run_dir
-from common.tasks import get_task, model_spec, reference_returns
+from common.runs.config import ConfigError, ExperimentConfig, load_config
+from common.runs.recorder import write_resolved_config
+from common.runs.rundir import new_run_dir
+from common.runs.server import FederatedServer
 from fedora_server.strategy import FedoraStrategy
 
 
@@ -35,27 +33,14 @@ def server_fn(context: Context) -> ServerAppComponents:
     config = experiment_from_run_config(dict(context.run_config))
     if not config.federated:
         raise ConfigError(f"algorithm {config.algorithm!r} does not federate; run it with `fedora run` (no Flower)")
-    run_dir = Path(str(context.run_config.get("run-dir", "") or "")) if context.run_config.get("run-dir") else new_run_dir(config)
+    run_dir = Path(str(context.run_config["run-dir"])) if context.run_config.get("run-dir") else new_run_dir(config)
     write_resolved_config(run_dir, config)
-    task = get_task(config.task)
-    spec = model_spec(task, config)
-    actor_vector, critic_vector = initial_vectors(spec, config.seed)
-    completed = 0
-    checkpoint = run_dir / "checkpoints" / "latest.pt"
-    if checkpoint.is_file():
-        completed, actor_vector, critic_vector, fingerprints = load_checkpoint(checkpoint)
-        if fingerprints != (spec.actor_fingerprint(), spec.critic_fingerprint()):
-            raise ConfigError(f"{checkpoint}: checkpoint is for model layout {fingerprints}, not this config's")
-        log(INFO, "resuming %s after round %d of %d", run_dir, completed, config.rounds)
-    recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
-                           resume_after=completed)
-    server = FederatedServer(config, task, spec, recorder, actor_vector, critic_vector)
+    server = FederatedServer.start(config, run_dir)
     log(INFO, "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds", run_dir, config.task,
         config.algorithm, config.num_clients, config.clients_per_round, config.rounds)
-    remaining = max(config.rounds - completed, 0)
     return ServerAppComponents(
-        strategy=FedoraStrategy(server, start_round=completed),
-        config=ServerConfig(num_rounds=remaining, round_timeout=config.round_timeout_s),
+        strategy=FedoraStrategy(server),
+        config=ServerConfig(num_rounds=server.remaining_rounds, round_timeout=config.round_timeout_s),
     )
 
 

@@ -1,9 +1,10 @@
-"""The ``fedora`` console script.
+"""The ``fedora`` console script: the project's one command-line front end.
 
-  fedora run [CONFIG.yaml] [--set key=value ...] [--processes]   the main job
+  fedora run [CONFIG] [--set key=value ...] [--processes]        the main job
   fedora bench [--steps N] [--device cpu|cuda] [--threads N]     local-update steps/s
   fedora behaviours [TASK]                                       behaviour policies' own returns
-  fedora trajectories RUN_DIR ... [--out PNG]                    TurtleBot paths of several runs' policies
+  fedora trajectories RUN_DIR ... [--out PNG]                    paths of several runs' final policies
+  fedora data train-behaviour|export-behaviour|build|inspect     MuJoCo behaviour policies and datasets
 """
 
 from __future__ import annotations
@@ -11,15 +12,27 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
+import time
 from pathlib import Path
 
-from common.config import ConfigError, ExperimentConfig, load_config
-from common.data import DatasetError
-from common.reporting import write_resolved_config
-from common.runs import new_run_dir
-from common.tasks import default_data_dir, ensure_client_datasets, reference_returns
+from common.data.formats import datasets_root
+from common.data.inspect import inspect_source
+from common.data.transitions import DatasetError
+from common.runs.baselines import run_offline_baseline
+from common.runs.benchmark import benchmark_local_update
+from common.runs.compare import plot_compared_runs
+from common.runs.config import ConfigError, ExperimentConfig, data_dir, load_config
+from common.runs.datasets import ensure_partition, reference_returns
+from common.runs.recorder import write_resolved_config
+from common.runs.rundir import new_run_dir
+from common.tasks import TaskError, get_task
+from common.tasks.base import evaluate_behaviour
+from common.tasks.mujoco import levels as mujoco_levels
+from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS
+from fedora_server.launch import run_federation
 
 FEDERATION_TIMEOUT_S = 6 * 3600
 
@@ -29,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="run an experiment (default: the embedded default federation)")
-    run.add_argument("config", nargs="?", help="experiment YAML (see configs/); omitted = embedded default")
+    run.add_argument("config", nargs="?",
+                     help="experiment YAML, or a packaged config by name (pendulum, turtlebot, hopper-expert-medium); "
+                          "omitted = the embedded default")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config field, e.g. --set rounds=5 (repeatable)")
     run.add_argument("--processes", action="store_true",
@@ -55,12 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
                               help="finished TurtleBot runs (FEDORA and baselines) to draw together")
     trajectories.add_argument("--out", type=Path, default=Path("trajectories-compared.png"))
 
-    try:
-        from common.data_cli import add_data_commands
-    except ImportError:  # the MuJoCo data layer is optional at import time
-        pass
-    else:
-        add_data_commands(commands)
+    data = commands.add_parser("data", help="offline MuJoCo datasets: behaviour policies, builds, inspection")
+    add_data_commands(data.add_subparsers(dest="data_command", required=True))
     return parser
 
 
@@ -75,23 +86,19 @@ def run_command(args: argparse.Namespace) -> int:
             return 0
     else:
         config = load_config(args.config, args.overrides)
-        config = dataclasses.replace(config, data_dir=str(default_data_dir(config)))  # recorded as resolved
+        config = dataclasses.replace(config, data_dir=str(data_dir(config)))  # recorded as resolved
         run_dir = new_run_dir(config)
         config_file = write_resolved_config(run_dir, config)
     print(f"run directory: {run_dir}", flush=True)
-    partition = ensure_client_datasets(config)
+    partition = ensure_partition(config)
     reference_returns(config)
     if config.federated:
-        from fedora_server.launch import run_federation
-
         status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout)
         if status != 0 or not (run_dir / "summary.json").is_file():
             print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
                   file=sys.stderr)
             return status or 1
     else:
-        from common.baselines import run_offline_baseline
-
         run_offline_baseline(config, run_dir, partition)
     print_summary(config, run_dir)
     return 0
@@ -104,14 +111,12 @@ def print_summary(config: ExperimentConfig, run_dir: Path) -> None:
     print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
           f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
           f"{summary['final_normalized_score']:.1f}")
-    if config.task == "turtlebot":
+    if get_task(config.task).reports_success:
         print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
     print(f"run directory: {run_dir}")
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    from common.benchmark import benchmark_local_update
-
     result = benchmark_local_update(steps=args.steps, obs_dim=args.obs_dim, action_dim=args.action_dim,
                                     device=args.device, threads=args.threads)
     print(f"FEDORA local update, obs {args.obs_dim}, act {args.action_dim}, batch {result['batch_size']}, "
@@ -121,23 +126,174 @@ def bench_command(args: argparse.Namespace) -> int:
 
 
 def behaviours_command(args: argparse.Namespace) -> int:
-    from common.evaluation import evaluate_behaviour
-    from common.tasks import get_task
-
     task = get_task(args.task)
     for level in task.policy_levels:
         stats = evaluate_behaviour(task, level, args.episodes, seed=0)
-        print(f"{task.name} {level:>14}: return {stats['mean_return']:9.2f} ± {stats['std_return']:7.2f}, "
-              f"success {stats['success_rate']:.0%}, collision {stats['collision_rate']:.0%} "
+        print(f"{task.name} {level:>14}: return {stats.mean_return:9.2f} ± {stats.std_return:7.2f}, "
+              f"success {stats.success_rate:.0%}, collision {stats.collision_rate:.0%} "
               f"({args.episodes} episodes)")
     return 0
 
 
 def trajectories_command(args: argparse.Namespace) -> int:
-    from common.turtlebot_plot import plot_compared_runs
-
     labels = plot_compared_runs(args.run_dirs, args.out)
     print(f"{args.out}: behaviours and {', '.join(labels)}")
+    return 0
+
+
+def add_data_commands(subparsers) -> None:
+    """``fedora data train-behaviour|export-behaviour|build|inspect``; each carries ``args.handler``."""
+    supported_envs = tuple(ENV_FAMILIES)
+
+    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TD3 behaviour policy online")
+    train.add_argument("env_id", choices=supported_envs)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--total-steps", type=int, default=1_000_000)
+    train.add_argument("--run-dir", type=Path, default=None, help=f"default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__td3__<seed>")
+    train.add_argument("--eval-every", type=int, default=10_000)
+    train.add_argument("--checkpoint-every", type=int, default=10_000)
+    train.add_argument("--no-progress", action="store_true")
+    train.add_argument("--status", action="store_true", help="print the run's evaluations and exit")
+    train.set_defaults(handler=handle_train_behaviour)
+
+    export = subparsers.add_parser("export-behaviour", help="copy a run's expert/medium actors into behaviours/")
+    export.add_argument("env_id", choices=supported_envs)
+    export.add_argument("--seed", type=int, default=0)
+    export.add_argument("--run-dir", type=Path, default=None)
+    export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
+    export.add_argument("--episodes", type=int, default=10)
+    export.add_argument("--with-medium-replay", action="store_true", help="also copy the medium-replay buffer (large)")
+    export.set_defaults(handler=handle_export_behaviour)
+
+    _add_build_commands(subparsers)
+
+
+def _run_dir(args) -> Path:
+    return args.run_dir or mujoco_levels.BEHAVIOUR_RUNS_DIR / f"{args.env_id}__td3__{args.seed}"
+
+
+def handle_train_behaviour(args) -> int:
+    # reproduction tooling, and its stable-baselines3 extra, only when asked for
+    from fedora_tools.behaviour_training import (
+        BehaviourTrainingConfig,
+        read_evaluations,
+        read_state,
+        train_behaviour,
+    )
+
+    run_dir = _run_dir(args)
+    if args.status:
+        state, evaluations = read_state(run_dir), read_evaluations(run_dir)
+        if state is None and not evaluations:
+            print(f"{run_dir}: no run yet")
+            return 1
+        if state is None:
+            print(f"{run_dir}: no checkpoint yet (the first is at step {args.checkpoint_every})")
+        else:
+            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, medium step {state['medium_step']}")
+        for record in evaluations:
+            print(f"  step {record['step']:>8}  return {record['return_mean']:9.1f} ± {record['return_std']:.1f}")
+        return 0
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    config = BehaviourTrainingConfig(
+        env_id=args.env_id,
+        seed=args.seed,
+        total_steps=args.total_steps,
+        eval_every=args.eval_every,
+        checkpoint_every=args.checkpoint_every,
+    )
+    train_behaviour(config, run_dir, progress=not args.no_progress)
+    print(f"{run_dir}: done")
+    return 0
+
+
+def handle_export_behaviour(args) -> int:
+    from fedora_tools.behaviour_training import (
+        export_behaviours,  # reproduction tooling
+    )
+
+    out = args.out or BEHAVIOURS_DIR
+    for path in export_behaviours(
+        args.env_id, _run_dir(args), out, eval_episodes=args.episodes, with_medium_replay=args.with_medium_replay
+    ):
+        print(path)
+    return 0
+
+
+def _add_build_commands(subparsers) -> None:
+    build = subparsers.add_parser(
+        "build",
+        help="build level datasets (Minari format) and, with --spec, a client partition",
+        description="Without --spec: build each --levels dataset as Minari id fedora/<env>/<level>-v0 under "
+        "$MINARI_DATASETS_PATH (default ~/.minari/datasets). With --spec: build whatever level datasets are missing "
+        "or too small, then write client_<k>.npz + manifest.json into --out.",
+    )
+    build.add_argument("env_id", help="Hopper-v5, HalfCheetah-v5 or Walker2d-v5")
+    build.add_argument("--levels", default="random", help="comma-separated levels (without --spec)")
+    build.add_argument("--transitions", type=int, default=1_000_000, help="per level dataset (without --spec)")
+    build.add_argument("--spec", default=None, help="client mix, e.g. expert=5,medium=5 or expert25-random25")
+    build.add_argument("--size", default="5000", help="transitions per client: one number or a comma-separated list")
+    build.add_argument("--out", type=Path, default=None, help="partition directory (with --spec)")
+    build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--num-envs", type=int, default=16, help="gymnasium vector envs stepped together")
+    build.add_argument(
+        "--action-noise",
+        type=float,
+        default=None,
+        help="Gaussian noise std on medium/expert actions (default: expert 0.03, medium 0.05)",
+    )
+    build.add_argument(
+        "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
+    )
+    build.add_argument("--overwrite", action="store_true", help="replace level datasets that already exist")
+    build.add_argument("--no-progress", action="store_true")
+    build.set_defaults(handler=handle_build)
+
+    inspect = subparsers.add_parser(
+        "inspect", help="summarise a dataset source: Minari id, .hdf5, .npz or partition dir"
+    )
+    inspect.add_argument("source")
+    inspect.set_defaults(handler=handle_inspect)
+
+
+def handle_build(args) -> int:
+    started = time.perf_counter()
+    if args.spec is None:
+        for level in [level.strip() for level in args.levels.split(",") if level.strip()]:
+            dataset_id = mujoco_levels.build_dataset(
+                args.env_id,
+                level,
+                args.transitions,
+                seed=args.seed,
+                num_envs=args.num_envs,
+                action_noise=args.action_noise,
+                root=args.datasets_dir,
+                overwrite=args.overwrite,
+                progress=not args.no_progress,
+            )
+            print(f"built {dataset_id} in {args.datasets_dir or datasets_root()}")
+    else:
+        if args.out is None:
+            raise DatasetError("--out: a partition directory is needed with --spec")
+        sizes = [int(s) for s in args.size.split(",")]
+        out = mujoco_levels.build_partition(
+            args.env_id,
+            args.spec,
+            sizes[0] if len(sizes) == 1 else sizes,
+            args.out,
+            seed=args.seed,
+            root=args.datasets_dir,
+            num_envs=args.num_envs,
+            action_noise=args.action_noise,
+            progress=not args.no_progress,
+        )
+        print(f"wrote partition {out}")
+    print(f"took {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def handle_inspect(args) -> int:
+    print(inspect_source(args.source, LEVELS))
     return 0
 
 
@@ -151,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in handlers:
             return handlers[args.command](args)
         return args.handler(args)
-    except (ConfigError, DatasetError) as error:
+    except (ConfigError, DatasetError, TaskError) as error:
         print(f"fedora: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -21,14 +21,16 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-from common.atomic import write_json
-from common.config import ExperimentConfig
-from common.runs import client_name
-from common.tasks import client_dataset_path
+from common.data.partitions import client_dataset_path, client_name
+from common.files import write_json
+from common.runs.config import ExperimentConfig
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+APP_NAME = "fedora-app"  # the Flower App `flwr run` submits; its components come from this installed package
+# The app's run-config keys and defaults, as pyproject's [tool.flwr.app.config] declares them.
+RUN_CONFIG_DEFAULTS = {"config-file": "", "overrides": "", "run-dir": ""}
 BIN = Path(sys.executable).parent
 STOP_GRACE_S = 10.0
 
@@ -81,7 +83,7 @@ class ProcessGroup:
 
     def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
         log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")
-        process = subprocess.Popen(command, env=env, cwd=REPO_ROOT, stdin=subprocess.DEVNULL,
+        process = subprocess.Popen(command, env=env, cwd=self.log_dir, stdin=subprocess.DEVNULL,
                                    stdout=subprocess.PIPE if stream_output else log_file,
                                    stderr=subprocess.STDOUT)
         if log_file is not None:
@@ -222,9 +224,45 @@ def node_config_for(config: ExperimentConfig, partition: Path, index: int, state
     return f"dataset-path='{dataset}' client-name='{client_name(index)}' state-dir='{state_dir}'"
 
 
-def flwr_run_command(run_config: dict[str, str]) -> list[str]:
+def write_flower_app(directory: Path) -> Path:
+    """A Flower App directory holding only a pyproject.toml that names this package's ServerApp and ClientApp.
+
+    Its FAB carries no code: with runtime dependency installation disabled, the apps import
+    ``fedora_server`` and ``fedora_client`` from this Python environment, so an installed copy works
+    from any directory, and a checkout runs its own code.
+    """
+    try:
+        package_version = version("fedora-flower")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        package_version = "0.0.0"
+    run_config = "\n".join(f'{key} = "{value}"' for key, value in RUN_CONFIG_DEFAULTS.items())
+    app = directory / APP_NAME
+    app.mkdir(parents=True, exist_ok=True)
+    (app / "pyproject.toml").write_text(f"""[build-system]
+requires = ["setuptools>=68"]
+build-backend = "setuptools.build_meta"
+
+[project]
+name = "{APP_NAME}"
+version = "{package_version}"
+dependencies = []
+
+[tool.flwr.app]
+publisher = "fedora"
+
+[tool.flwr.app.components]
+serverapp = "fedora_server.app:app"
+clientapp = "fedora_client.app:app"
+
+[tool.flwr.app.config]
+{run_config}
+""")
+    return app
+
+
+def flwr_run_command(app: Path, run_config: dict[str, str]) -> list[str]:
     overrides = " ".join(f"{key}='{value}'" for key, value in run_config.items())
-    return [str(BIN / "flwr"), "run", str(REPO_ROOT), "fedora", "--stream", "--run-config", overrides]
+    return [str(BIN / "flwr"), "run", str(app), "fedora", "--stream", "--run-config", overrides]
 
 
 def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float) -> int:
@@ -267,7 +305,9 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
             else:
                 write_connection(flwr_home, federation.port, config.num_clients,
                                  max(1, (os.cpu_count() or 1) // config.parallel_clients))
-            runner = group.start("flwr-run", flwr_run_command({"config-file": str(config_file), "run-dir": str(run_dir)}),
+            app = write_flower_app(flwr_home)
+            runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
+                                                                    "run-dir": str(run_dir)}),
                                  flower_env(flwr_home), stream_output=True)
             return stream_until_done(runner, run_dir, timeout_s)
     finally:

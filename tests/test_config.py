@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from common.config import ConfigError, from_json, load_config, to_json
+from common.runs.config import ConfigError, from_json, load_config, to_json
 
 
 def test_defaults_are_the_papers_hyper_parameters():

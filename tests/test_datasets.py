@@ -5,8 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.benchmark import synthetic_dataset
-from common.data import DATASET_FIELDS, DatasetError, check_matches_model, load_npz, save_npz
+from common.data.transitions import (
+    DATASET_FIELDS,
+    DatasetError,
+    check_matches_model,
+    load_npz,
+    save_npz,
+)
+from common.runs.benchmark import synthetic_dataset
 
 
 def write(path, **changes):

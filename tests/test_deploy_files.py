@@ -18,11 +18,11 @@ import re
 import shutil
 import subprocess
 import sys
-import tomllib
 from functools import cache
 from pathlib import Path
 
 import pytest
+import tomllib
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DOCKER = REPO_ROOT / "docker"
@@ -241,7 +241,9 @@ def test_make_certs_issues_a_server_certificate_for_the_requested_names(certs):
 def test_make_certs_supernode_keys_load_in_flower(certs):
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.hazmat.primitives.serialization import load_ssh_private_key
-    from flwr.cli.supernode.register import try_load_public_key  # what `flwr supernode register` runs
+    from flwr.cli.supernode.register import (
+        try_load_public_key,  # what `flwr supernode register` runs
+    )
     from flwr.supercore.primitives.asymmetric import public_key_to_bytes
 
     for name in ("client-000", "client-001"):

@@ -92,7 +92,7 @@ def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path
     """configs/hopper-expert-medium.yaml end to end, shrunk: the partition is built on first use from the
     committed Hopper expert and medium policies (Minari level datasets in $MINARI_DATASETS_PATH)."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    process, run_dir = run_fedora(tmp_path, str(REPO / "configs/hopper-expert-medium.yaml"), "--set", "rounds=1",
+    process, run_dir = run_fedora(tmp_path, "hopper-expert-medium", "--set", "rounds=1",
                                   "--set", "task=hopper", "--set", "client_mix={expert: 1, medium: 1}",
                                   "--set", "eval_every=1")
     summary = check_run_dir(run_dir, rounds=1)

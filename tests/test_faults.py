@@ -13,11 +13,20 @@ from pathlib import Path
 
 import torch
 
-from common.config import load_config
-from common.reporting import write_resolved_config
-from common.tasks import ensure_client_datasets
-from fedora_server.launch import (ProcessGroup, descendants, flower_env, flwr_run_command, node_config_for,
-                                  start_supernode, superlink, write_connection)
+from common.runs.config import load_config
+from common.runs.datasets import ensure_partition
+from common.runs.recorder import write_resolved_config
+from fedora_server.launch import (
+    ProcessGroup,
+    descendants,
+    flower_env,
+    flwr_run_command,
+    node_config_for,
+    start_supernode,
+    superlink,
+    write_connection,
+    write_flower_app,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 DEADLINE_S = 240
@@ -46,7 +55,7 @@ def wait_until(condition, timeout_s: float, what: str) -> None:
 
 def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     config = tiny_config(tmp_path, rounds=5)
-    partition = ensure_client_datasets(config, progress=lambda _: None)
+    partition = ensure_partition(config, progress=lambda _: None)
     run_dir = tmp_path / "run"
     config_file = write_resolved_config(run_dir, config)
     state_dir = run_dir / "client-state"
@@ -56,7 +65,9 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
             write_connection(federation.flwr_home, federation.port, None, 1)
             nodes = [start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
                      for i in range(config.num_clients)]
-            runner = group.start("flwr-run", flwr_run_command({"config-file": str(config_file), "run-dir": str(run_dir)}),
+            app = write_flower_app(federation.flwr_home)
+            runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
+                                                                    "run-dir": str(run_dir)}),
                                  flower_env(federation.flwr_home))
             wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
             group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
@@ -83,7 +94,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
 
 def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tmp_path):
     config = tiny_config(tmp_path, rounds=5, clients=2)
-    ensure_client_datasets(config, progress=lambda _: None)
+    ensure_partition(config, progress=lambda _: None)
     yaml_path = write_resolved_config(tmp_path, config)
     command = [sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path), "--processes"]
     first = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -8,18 +8,23 @@ import numpy as np
 import pytest
 import torch
 
-from common.aggregation import cap_weights, client_weights, clip_to_robust_band, weighted_average
-from common.benchmark import synthetic_dataset
-from common.config import ExperimentConfig, resolve
-from common.fedora import LocalLearner, LocalObjective, ModelSpec, initial_vectors, local_steps_per_round
-from common.packing import PackingError, check_vector, pack, unpack_into
+from common.algorithm.aggregation import (
+    cap_weights,
+    client_weights,
+    clip_to_robust_band,
+    weighted_average,
+)
+from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
+from common.algorithm.packing import PackingError, check_vector, pack, unpack_into
+from common.runs.benchmark import synthetic_dataset
+from common.runs.config import ExperimentConfig, local_steps, objective, resolve
 
 SPEC = ModelSpec(obs_dim=4, action_dim=2, max_action=2.0, hidden_sizes=(16, 16))
 
 
 def make_learner(algorithm: str = "fedora", size: int = 300, **overrides) -> LocalLearner:
     config = resolve(dataclasses.replace(ExperimentConfig(algorithm=algorithm), **overrides))
-    return LocalLearner(SPEC, LocalObjective.from_config(config), synthetic_dataset(size, 4, 2), 3e-4, 3e-4,
+    return LocalLearner(SPEC, objective(config), synthetic_dataset(size, 4, 2), 3e-4, 3e-4,
                         torch.device("cpu"), seed=0)
 
 
@@ -185,10 +190,10 @@ def test_each_proximal_term_changes_the_loss_only_when_weighted(term):
 
 def test_round_trains_k_steps_and_measures_policy_values():
     learner = make_learner(size=600)
-    report = learner.run_round(*initial_vectors(SPEC, seed=0), local_steps=10)
-    assert report.local_steps == 10 and learner.total_steps == 10
-    assert np.isfinite(report.policy_value) and np.isfinite(report.federated_policy_value)
-    assert report.actor_vector.shape == pack(learner.actor).shape
+    update = learner.run_round(*initial_vectors(SPEC, seed=0), local_steps=10)
+    assert update.metrics.local_steps == 10 and learner.total_steps == 10
+    assert np.isfinite(update.metrics.policy_value) and np.isfinite(update.metrics.federated_policy_value)
+    assert update.actor_vector.shape == pack(learner.actor).shape
     assert learner.has_previous_actor
 
 
@@ -242,8 +247,8 @@ def test_learner_state_round_trips_through_bytes():
 
 def test_local_steps_follow_epochs_times_batches():
     config = resolve(ExperimentConfig(local_epochs=20, batch_size=256))
-    assert local_steps_per_round(config, 5000) == 20 * 19
-    assert local_steps_per_round(config, 100) == 20
+    assert local_steps(config, 5000) == 20 * 19
+    assert local_steps(config, 100) == 20
 
 
 # --- the optional trust guard ---

@@ -13,29 +13,59 @@ import numpy as np
 import pytest
 import torch
 
-from common import mujoco_data
-from common.behaviour_training import build_actor_mlp, replay_to_transitions
-from common.data import DATASET_FIELDS, DatasetError, TransitionDataset, load_npz, save_npz
-from common.mujoco_data import (
-    D4RL_REFERENCE_RETURNS,
+from common.data import partitions
+from common.data.formats import episodes_to_dataset as minari_episodes_to_dataset
+from common.data.formats import load_source, write_minari_dataset
+from common.data.inspect import inspect_source as inspect_any_source
+from common.data.inspect import level_from_name as level_from_any_name
+from common.data.partitions import (
+    client_level,
+    episode_bounds,
+    load_partition_client,
+    partition_episodes,
+    read_partition_manifest,
+    write_partition,
+)
+from common.data.transitions import (
+    DATASET_FIELDS,
+    DatasetError,
+    TransitionDataset,
+    load_npz,
+    save_npz,
+)
+from common.tasks.mujoco.levels import (
     PAPER_MIXES,
     build_dataset,
     build_partition,
-    client_level,
     client_levels,
-    episode_bounds,
-    inspect_source,
-    load_behaviour_policy,
-    load_source,
-    normalized_score,
+    collect_episodes,
     parse_spec,
-    partition,
-    read_partition_manifest,
-    write_minari_dataset,
-    write_partition,
+    replay_to_transitions,
 )
+from common.tasks.mujoco.policies import (
+    BEHAVIOURS_DIR,
+    D4RL_REFERENCE_RETURNS,
+    ENV_FAMILIES,
+    LEVELS,
+    build_actor_mlp,
+    load_behaviour_policy,
+    normalized_score,
+)
+from fedora_server.cli import main as fedora_main
 
-REPO = Path(__file__).resolve().parent.parent
+
+def partition(datasets_by_level, spec, sizes, seed):
+    """The MuJoCo spec's client levels cut from ``datasets_by_level``."""
+    return partition_episodes(datasets_by_level, client_levels(spec), sizes, seed)
+
+
+def inspect_source(source):
+    return inspect_any_source(source, LEVELS)
+
+
+def level_from_name(name):
+    return level_from_any_name(name, LEVELS)
+
 OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5's
 
 
@@ -68,7 +98,7 @@ def synthetic_episodes(lengths, seed=0, terminal_every=2, obs_offset=0.0) -> lis
 
 
 def episodes_to_dataset(episodes) -> TransitionDataset:
-    return mujoco_data._minari_episodes_to_arrays(episodes, "test")
+    return minari_episodes_to_dataset(episodes, "test")
 
 
 def dataset_from_lengths(lengths, seed=0, obs_offset=0.0) -> TransitionDataset:
@@ -241,10 +271,10 @@ def test_write_partition_manifest_alone_records_levels(tmp_path, capsys):
             assert sorted(archive.files) == sorted(DATASET_FIELDS)  # no level inside the client file
         assert_same(load_npz(out / f"client_{k:03d}.npz"), client)
     assert client_level(out / "client_002.npz") == "medium"
-    dataset, level = mujoco_data.load_partition_client(out, 1)
+    dataset, level = load_partition_client(out, 1)
     assert level == "expert" and len(dataset) == len(clients[1])
     with pytest.raises(DatasetError, match="manifest.json: field 'clients' has no client 3"):
-        mujoco_data.load_partition_client(out, 3)
+        load_partition_client(out, 3)
     assert "level medium" in inspect_source(str(out / "client_002.npz"))
     assert inspect_source(str(out)).count("level expert") == 2
 
@@ -253,10 +283,10 @@ def test_write_partition_manifest_alone_records_levels(tmp_path, capsys):
 
 
 def test_level_from_name():
-    assert mujoco_data.level_from_name("fedora/hopper/medium-replay-v0") == "medium-replay"
-    assert mujoco_data.level_from_name("/data/hopper-medium-replay-v2.hdf5") == "medium-replay"
-    assert mujoco_data.level_from_name("walker2d-expert-v2.h5") == "expert"
-    assert mujoco_data.level_from_name("mine.npz") is None
+    assert level_from_name("fedora/hopper/medium-replay-v0") == "medium-replay"
+    assert level_from_name("/data/hopper-medium-replay-v2.hdf5") == "medium-replay"
+    assert level_from_name("walker2d-expert-v2.h5") == "expert"
+    assert level_from_name("mine.npz") is None
 
 
 def test_normalized_score_d4rl_references():
@@ -284,14 +314,14 @@ def test_normalized_score_bad_names():
 
 
 def test_committed_random_manifests_exist():
-    for env_id in mujoco_data.ENV_FAMILIES:
-        manifest = json.loads((REPO / "behaviours" / env_id / "random.json").read_text())
+    for env_id in ENV_FAMILIES:
+        manifest = json.loads((BEHAVIOURS_DIR / env_id / "random.json").read_text())
         assert manifest["eval_episodes"] >= 10 and np.isfinite(manifest["return_mean"])
 
 
 def test_committed_hopper_policies_meet_their_levels():
-    expert = json.loads((REPO / "behaviours/Hopper-v5/expert.json").read_text())
-    medium = json.loads((REPO / "behaviours/Hopper-v5/medium.json").read_text())
+    expert = json.loads((BEHAVIOURS_DIR / "Hopper-v5/expert.json").read_text())
+    medium = json.loads((BEHAVIOURS_DIR / "Hopper-v5/medium.json").read_text())
     assert expert["eval_episodes"] >= 10 and expert["return_mean"] >= 3000
     assert 0.25 <= medium["return_mean"] / expert["return_mean"] <= 0.45  # "about one third"
     assert medium["env_steps"] < expert["env_steps"] and medium["command"] == expert["command"]
@@ -299,7 +329,7 @@ def test_committed_hopper_policies_meet_their_levels():
 
 def test_action_noise_defaults_per_level():
     def first_actions(level, **noise):
-        episodes = mujoco_data.collect_episodes("Hopper-v5", level, 40, seed=3, num_envs=2, progress=False, **noise)
+        episodes = collect_episodes("Hopper-v5", level, 40, seed=3, num_envs=2, progress=False, **noise)
         return np.concatenate([e["actions"] for e in episodes])
 
     np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.03))
@@ -429,7 +459,7 @@ def test_interrupted_partition_write_leaves_nothing(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         save_npz(dataset, path)
 
-    monkeypatch.setattr(mujoco_data, "save_npz", crash_on_second)
+    monkeypatch.setattr(partitions, "save_npz", crash_on_second)
     with pytest.raises(KeyboardInterrupt):
         write_partition(clients, ["expert", "expert"], tmp_path / "part")
     assert list(tmp_path.iterdir()) == []
@@ -484,13 +514,13 @@ def test_actor_policy_loads_without_stable_baselines3(tmp_path):
     code = (
         "import sys; sys.modules['stable_baselines3'] = None\n"
         "import numpy as np\n"
-        "from common.mujoco_data import load_behaviour_policy\n"
+        "from common.tasks.mujoco.policies import load_behaviour_policy\n"
         f"act = load_behaviour_policy('Hopper-v5', 'medium', behaviours_dir={str(tmp_path)!r})\n"
         "a = act(np.zeros((4, 11), dtype=np.float32)); assert a.shape == (4, 3) and np.abs(a).max() <= 1\n"
         "r = load_behaviour_policy('Hopper-v5', 'random', seed=1)(np.zeros((5, 11)))\n"
         "assert r.shape == (5, 3) and np.abs(r).max() <= 1\n"
     )
-    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
+    subprocess.run([sys.executable, "-c", code], cwd=tmp_path, check=True)
 
 
 def test_medium_replay_from_saved_buffer(tmp_path):
@@ -512,7 +542,7 @@ def test_medium_replay_from_saved_buffer(tmp_path):
         dones=dones,
         timeouts=timeouts,
     )
-    episodes = mujoco_data.collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path)
+    episodes = collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path)
     assert [len(e["rewards"]) for e in episodes] == [4, 4, 4]
     assert [bool(e["terminations"][-1]) for e in episodes] == [True, False, False]
     assert [bool(e["truncations"][-1]) for e in episodes] == [False, True, True]
@@ -530,19 +560,17 @@ def test_medium_replay_from_saved_buffer(tmp_path):
 
 
 def test_cli_inspect_and_errors(tmp_path, capsys):
-    from common.data_cli import main
-
     save_npz(dataset_from_lengths([5, 7]), tmp_path / "d.npz")
-    assert main(["inspect", str(tmp_path / "d.npz")]) == 0
+    assert fedora_main(["data", "inspect", str(tmp_path / "d.npz")]) == 0
     out = capsys.readouterr().out
     assert "2 episodes, 12 transitions" in out and "obs dim 11, action dim 3" in out
-    assert main(["inspect", str(tmp_path / "missing.npz")]) == 2
+    assert fedora_main(["data", "inspect", str(tmp_path / "missing.npz")]) == 2
     assert "missing.npz: no such dataset file" in capsys.readouterr().err
 
 
 def test_behaviour_training_resumes_and_exports(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from common.behaviour_training import (
+    from fedora_tools.behaviour_training import (
         BehaviourTrainingConfig,
         export_behaviours,
         read_evaluations,
@@ -594,7 +622,7 @@ def test_behaviour_training_resumes_and_exports(tmp_path):
     )
     act = load_behaviour_policy("Hopper-v5", "medium", behaviours_dir=tmp_path / "behaviours")
     assert act(np.zeros((3, OBS_DIM), dtype=np.float32)).shape == (3, ACT_DIM)
-    episodes = mujoco_data.collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path / "behaviours")
+    episodes = collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path / "behaviours")
     assert sum(len(e["rewards"]) for e in episodes) == medium_step
 
     # With an expert, medium is re-chosen against the expert's measured return, among the snapshots nearest to it
@@ -609,12 +637,9 @@ def test_behaviour_training_resumes_and_exports(tmp_path):
 
 
 def test_data_commands_nest_under_data():
-    import argparse
+    from fedora_server.cli import build_parser
 
-    from common.data_cli import add_data_commands
-
-    parser = argparse.ArgumentParser(prog="fedora")
-    add_data_commands(parser.add_subparsers(dest="command", required=True))
+    parser = build_parser()
     args = parser.parse_args(
         ["data", "build", "Hopper-v5", "--spec", "expert=5,medium=5", "--size", "5000", "--out", "p"]
     )
@@ -623,12 +648,11 @@ def test_data_commands_nest_under_data():
 
 
 def test_cli_build_in_a_subprocess_then_inspect(tmp_path, capsys):
-    from common.data_cli import main
-
     out, minari = str(tmp_path / "part"), str(tmp_path / "minari")
     command = ["build", "Hopper-v5", "--spec", "random=2", "--size", "100", "--out", out, "--datasets-dir", minari]
-    subprocess.run([sys.executable, "-m", "common.data_cli", *command, "--no-progress"], cwd=REPO, check=True)
+    subprocess.run([sys.executable, "-m", "fedora_server.cli", "data", *command, "--no-progress"], cwd=tmp_path,
+                   check=True)
     assert read_partition_manifest(tmp_path / "part")["spec"] == {"random": 2}
-    assert main(["inspect", str(tmp_path / "part" / "client_000.npz")]) == 0
+    assert fedora_main(["data", "inspect", str(tmp_path / "part" / "client_000.npz")]) == 0
     shown = capsys.readouterr().out
     assert "level random" in shown and "obs dim 11, action dim 3" in shown

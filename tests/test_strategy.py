@@ -5,15 +5,20 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-import pytest
-from flwr.common import Code, FitRes, Status, ndarrays_to_parameters, parameters_to_ndarrays
+from flwr.common import (
+    Code,
+    FitRes,
+    Status,
+    ndarrays_to_parameters,
+    parameters_to_ndarrays,
+)
 from flwr.server.client_proxy import ClientProxy
 
-from common.aggregation import client_weights, weighted_average
-from common.config import load_config
-from common.federation import FederatedServer
-from common.fedora import ModelSpec, initial_vectors
-from common.reporting import RunRecorder
+from common.algorithm.aggregation import client_weights, weighted_average
+from common.algorithm.learner import ModelSpec, initial_vectors
+from common.runs.config import load_config
+from common.runs.recorder import RunRecorder
+from common.runs.server import FederatedServer
 from common.tasks import get_task
 from fedora_server.strategy import FedoraStrategy
 
@@ -41,7 +46,7 @@ def make_strategy(tmp_path, **overrides) -> FedoraStrategy:
 def reply(name: str, actor: np.ndarray, critic: np.ndarray, value: float, size: int = 100,
           actor_fp: str | None = None) -> tuple[ClientProxy, FitRes]:
     metrics = {"client-name": name, "policy-value": value, "federated-policy-value": 0.0, "local-decay": 1.0,
-               "critic-loss": 0.1, "actor-loss": 0.2, "bc-loss": 0.3,
+               "local-steps": 7, "critic-loss": 0.1, "actor-loss": 0.2, "bc-loss": 0.3,
                "actor-fingerprint": actor_fp or SPEC.actor_fingerprint(), "critic-fingerprint": SPEC.critic_fingerprint()}
     return NamedProxy(name), FitRes(Status(Code.OK, ""), ndarrays_to_parameters([actor, critic]), size, metrics)
 
@@ -58,17 +63,16 @@ def test_aggregation_uses_fedora_weights_and_drops_every_kind_of_bad_reply(tmp_p
     bad = [reply("nan", nan_actor, critic, 1.0), reply("inf", actor, inf_critic, 1.0),
            reply("short", actor[:-3], critic, 1.0), reply("fingerprint", actor, critic, 1.0, actor_fp="other/v9"),
            reply("lying-nan-value", actor, critic, float("nan"))]
-    strategy.last_outcome = None
     with caplog.at_level(logging.WARNING):
         parameters, _ = strategy.aggregate_fit(1, [good_a, *bad, good_b], [])
     new_actor, new_critic = parameters_to_ndarrays(parameters)
     weights = client_weights([10.0, 20.0], [100, 300], 0.1)
     np.testing.assert_allclose(new_actor, weighted_average([actor, actor + 1], weights), rtol=1e-6)
     np.testing.assert_allclose(new_critic, weighted_average([critic, critic + 1], weights), rtol=1e-6)
-    outcome = strategy.last_outcome
-    assert [c.name for c in outcome.clients] == ["good-a", "good-b"]
-    assert sorted(outcome.dropped) == sorted(["nan", "inf", "short", "fingerprint", "lying-nan-value"])
-    for name in ("nan", "inf", "short", "fingerprint"):
+    row = strategy.server.recorder.rows[-1]
+    assert row["clients_used"] == 2 and row["policy_value/good-a"] == 10.0 and row["policy_value/good-b"] == 20.0
+    assert sorted(row["dropped_clients"].split()) == sorted(["nan", "inf", "short", "fingerprint", "lying-nan-value"])
+    for name in ("nan", "inf", "short", "fingerprint", "lying-nan-value"):
         assert f"dropping the reply of {name}" in caplog.text
 
 
@@ -82,7 +86,7 @@ def test_round_without_usable_replies_keeps_the_previous_model(tmp_path):
     new_actor, new_critic = parameters_to_ndarrays(parameters)
     np.testing.assert_array_equal(new_actor, before[0])
     np.testing.assert_array_equal(new_critic, before[1])
-    assert strategy.last_outcome.clients == []
+    assert strategy.server.recorder.rows[-1]["clients_used"] == 0
 
 
 def test_fed_a_averages_only_the_actor(tmp_path):
@@ -101,16 +105,17 @@ def test_reply_without_metrics_is_dropped(tmp_path):
     proxy, fit_res = reply("x", actor, critic, 1.0)
     fit_res.metrics = {}
     strategy.aggregate_fit(1, [(proxy, fit_res), reply("ok", actor, critic, 1.0)], [])
-    assert [c.name for c in strategy.last_outcome.clients] == ["ok"]
-    assert strategy.last_outcome.dropped == ["node-x"]
+    row = strategy.server.recorder.rows[-1]
+    assert row["clients_used"] == 1 and "policy_value/ok" in row
+    assert row["dropped_clients"] == "node-x"
 
 
-def test_evaluate_records_metrics_checkpoint_and_final_outputs(tmp_path):
+def test_last_round_records_metrics_checkpoint_and_final_outputs_and_evaluate_does_nothing(tmp_path):
     strategy = make_strategy(tmp_path, rounds=1, eval_episodes=1, final_eval_episodes=1)
     actor, critic = initial_vectors(SPEC, 1)
     parameters, _ = strategy.aggregate_fit(1, [reply("a", actor, critic, 1.0)], [])
-    loss, metrics = strategy.evaluate(1, parameters)
-    assert loss == pytest.approx(-metrics["server-return"])
+    assert strategy.evaluate(1, parameters) is None
+    assert "server_return" in strategy.server.recorder.rows[-1]
     for name in ("metrics.csv", "summary.json", "policy.npz", "server_return.png", "client_weights.png",
                  "checkpoints/latest.pt"):
         assert (tmp_path / name).is_file(), name

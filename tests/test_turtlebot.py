@@ -2,15 +2,23 @@
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 import math
+import sys
 
 import gymnasium
 import numpy as np
 import pytest
 
-import common.turtlebot as tb
-from common.turtlebot import (
+import common.tasks.turtlebot.env as tb
+from common.tasks.turtlebot.plot import plot_trajectories, rollout_path
+from common.tasks.turtlebot.behaviours import (
+    BEHAVIOUR_LEVELS,
+    behaviour_stats,
+    make_behaviour,
+    run_episode,
+)
+from common.tasks.turtlebot.env import (
     BEAM_ANGLES,
     DT,
     N_BEAMS,
@@ -25,7 +33,6 @@ from common.turtlebot import (
     navigation_reward,
     wrap_angle,
 )
-from common.turtlebot_behaviours import BEHAVIOUR_LEVELS, behaviour_stats, make_behaviour, run_episode
 
 # ------------------------------------------------------------------------------------------ kinematics
 
@@ -288,8 +295,12 @@ def test_sampled_scenes_put_obstacle_in_the_way_often_but_never_on_start_or_goal
     assert 0.6 < np.mean(in_way) < 0.8
 
 
-def test_registration_survives_reimport():
-    importlib.reload(tb)
+def test_registration_survives_reimport(monkeypatch):
+    # a second copy of the module, so that this test does not swap the classes other tests hold
+    spec = importlib.util.spec_from_file_location("reimported_turtlebot_env", tb.__file__)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)
+    spec.loader.exec_module(module)
     env = gymnasium.make(tb.ENV_ID)
     assert env.spec.max_episode_steps == tb.MAX_EPISODE_STEPS
     assert env.observation_space.shape == (3 + N_BEAMS,)
@@ -373,8 +384,6 @@ def test_behaviour_stats_deterministic():
 
 
 def test_plot_writes_png_atomically(tmp_path):
-    from common.turtlebot_plot import plot_trajectories, rollout_path
-
     scene = Scene.on_segment((0.0, 0.0, 0.0), (1.3, 0.0), 0.5, 0.0)
     policies = {level: make_behaviour(level, np.random.default_rng(0)) for level in BEHAVIOUR_LEVELS}
     policies["stand-still"] = lambda observation: np.array([-1.0, 0.0], dtype=np.float32)
@@ -391,10 +400,10 @@ def test_plot_writes_png_atomically(tmp_path):
 def test_compared_runs_plot_draws_each_finished_run(tmp_path):
     import yaml
 
-    from common.config import ConfigError
-    from common.fedora import ModelSpec
-    from common.reporting import export_policy
-    from common.turtlebot_plot import plot_compared_runs
+    from common.algorithm.learner import ModelSpec
+    from common.runs.compare import plot_compared_runs
+    from common.runs.config import ConfigError
+    from common.runs.recorder import export_policy
 
     spec = ModelSpec(TurtleBotNavEnv().observation_space.shape[0], 2, 1.0, (8, 8))
     run_dirs = []

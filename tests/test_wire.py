@@ -9,19 +9,21 @@ from flwr.common.serde import message_to_proto
 from flwr.compat.common.recorddict_compat import fitins_to_recorddict
 from flwr.supercore.task_identity import TaskIdentity
 
-from common.config import load_config, to_json
-from common.data import load_npz
-from common.fedora import initial_vectors
-from common.tasks import client_dataset_path, ensure_client_datasets, get_task, model_spec
+from common.algorithm.learner import initial_vectors
+from common.data.partitions import client_dataset_path
+from common.data.transitions import load_npz
+from common.runs.config import load_config, to_json
+from common.runs.datasets import ensure_partition
+from common.tasks import get_task
 from fedora_client.app import app as client_app
 
 
 def test_one_round_sends_only_two_vectors_and_scalars(tmp_path):
     config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1}",
                                 "hidden_sizes=16,16", "batch_size=64", f"data_dir={tmp_path}"])
-    partition = ensure_client_datasets(config, progress=lambda _: None)
+    partition = ensure_partition(config, progress=lambda _: None)
     dataset_path = client_dataset_path(partition, 0)
-    spec = model_spec(get_task(config.task), config)
+    spec = get_task(config.task).model_spec(config.hidden_sizes)
     actor, critic = initial_vectors(spec, 0)
     fit_ins = FitIns(ndarrays_to_parameters([actor, critic]), {
         "experiment": to_json(config), "max-action": spec.max_action, "server-round": 1,

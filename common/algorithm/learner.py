@@ -18,12 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 
-from common.config import ExperimentConfig
-from common.data import TransitionDataset
-from common.networks import Actor, TwinCritic
-from common.packing import layout_fingerprint, pack, unpack_into
+from common.algorithm.networks import Actor, TwinCritic
+from common.algorithm.packing import layout_fingerprint, pack, unpack_into
+from common.algorithm.report import LocalMetrics, LocalUpdate
+from common.data.transitions import TransitionDataset
 
 
 @dataclass(frozen=True)
@@ -71,39 +70,6 @@ class LocalObjective:
     noise_clip: float
     policy_delay: int
     batch_size: int
-
-    @classmethod
-    def from_config(cls, config: ExperimentConfig) -> "LocalObjective":
-        return cls(
-            optimistic_critic=bool(config.optimistic_critic),
-            federated_proximal=float(config.federated_proximal or 0.0),
-            previous_proximal=float(config.previous_proximal or 0.0),
-            local_decay=bool(config.local_decay),
-            decay_rate=config.decay_rate,
-            personal_actor_layers=int(config.personal_actor_layers or 0),
-            td3bc_alpha=config.td3bc_alpha,
-            discount=config.discount,
-            tau=config.tau,
-            policy_noise=config.policy_noise,
-            noise_clip=config.noise_clip,
-            policy_delay=config.policy_delay,
-            batch_size=config.batch_size,
-        )
-
-
-@dataclass(frozen=True)
-class RoundReport:
-    """What a client sends back after one round (besides nothing else: never data)."""
-
-    actor_vector: np.ndarray
-    critic_vector: np.ndarray
-    policy_value: float  # J_i = E_{s~D_i} Q_i,1(s, pi_i(s)) after training
-    federated_policy_value: float  # J_i^fed = E_{s~D_i} Q_fed,1(s, pi_fed(s)) before training
-    local_decay: float  # weight on L_local for the next round
-    local_steps: int
-    critic_loss: float
-    actor_loss: float
-    bc_loss: float  # mean ||pi(s) - a||^2, how far the policy is from the behaviour data
 
 
 class DeviceDataset:
@@ -161,7 +127,7 @@ class LocalLearner:
     # --- one federation round (Algorithm 1) ---
 
     def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
-                  local_steps: int) -> RoundReport:
+                  local_steps: int) -> LocalUpdate:
         """Start from pi_fed (and Q_fed unless the critic stays local), train, measure, decay."""
         unpack_into(self.federated_actor, federated_actor)
         self.start_actor_from(federated_actor)
@@ -181,15 +147,9 @@ class LocalLearner:
         self.previous_actor.load_state_dict(self.actor.state_dict())
         self.has_previous_actor = True
         self.rounds_done += 1
-        return RoundReport(
-            actor_vector=pack(self.actor),
-            critic_vector=pack(self.critic),
-            policy_value=policy_value,
-            federated_policy_value=federated_policy_value,
-            local_decay=self.decay,
-            local_steps=local_steps,
-            **losses,
-        )
+        metrics = LocalMetrics(policy_value=policy_value, federated_policy_value=federated_policy_value,
+                               local_decay=self.decay, local_steps=local_steps, **losses)
+        return LocalUpdate(pack(self.actor), pack(self.critic), metrics)
 
     def start_actor_from(self, federated_actor: np.ndarray) -> None:
         """pi_i <- pi_fed, except the client-specific last layers (HDAFL), which keep their local weights
@@ -328,6 +288,6 @@ def _rows(table: torch.Tensor | None, indices: torch.Tensor) -> torch.Tensor | N
     return None if table is None else table[indices]
 
 
-def local_steps_per_round(config: ExperimentConfig, dataset_size: int) -> int:
+def local_steps_per_round(local_epochs: int, batch_size: int, dataset_size: int) -> int:
     """K = local_epochs * floor(|D_i| / batch); at least one step per epoch for tiny datasets."""
-    return config.local_epochs * max(1, dataset_size // config.batch_size)
+    return local_epochs * max(1, dataset_size // batch_size)

@@ -435,4 +435,4 @@ class TurtleBotNavEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="common.turtlebot:TurtleBotNavEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    gymnasium.register(id=ENV_ID, entry_point="common.tasks.turtlebot.env:TurtleBotNavEnv", max_episode_steps=MAX_EPISODE_STEPS)

@@ -8,8 +8,11 @@ random actions a third of the time; random is uniform torque.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
+
+from common.tasks.base import BehaviourPolicy, Task
 
 PENDULUM_LEVELS = ("expert", "degraded", "random")
 MAX_TORQUE = 2.0
@@ -50,3 +53,12 @@ def swing_up_torque(observation: np.ndarray, balance_gain: float = 1.0) -> float
     energy = 0.5 * theta_dot**2 + GRAVITY_TERM * cos_theta
     direction = theta_dot if abs(theta_dot) > 1e-3 else 1.0
     return float(np.clip(0.5 * (GRAVITY_TERM - energy) * np.sign(direction) * 2.0, -MAX_TORQUE, MAX_TORQUE))
+
+
+@dataclass(frozen=True)
+class PendulumTask(Task):
+    def make_behaviour(self, level: str, rng: np.random.Generator) -> BehaviourPolicy:
+        return PendulumBehaviour(level, rng)
+
+
+PENDULUM = PendulumTask("pendulum", "Pendulum-v1", PENDULUM_LEVELS, expert_level="expert", random_level="random")

@@ -7,9 +7,9 @@ import time
 import numpy as np
 import torch
 
-from common.config import ExperimentConfig, resolve
-from common.data import TransitionDataset
-from common.fedora import LocalLearner, LocalObjective, ModelSpec, initial_vectors
+from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
+from common.data.transitions import TransitionDataset
+from common.runs.config import ExperimentConfig, objective, resolve
 
 
 def synthetic_dataset(size: int, obs_dim: int, action_dim: int, seed: int = 0) -> TransitionDataset:
@@ -31,7 +31,7 @@ def benchmark_local_update(steps: int = 2000, obs_dim: int = 11, action_dim: int
         torch.set_num_threads(threads)
     config = resolve(ExperimentConfig(algorithm="fedora"))
     spec = ModelSpec(obs_dim, action_dim, 1.0, config.hidden_sizes)
-    learner = LocalLearner(spec, LocalObjective.from_config(config), synthetic_dataset(dataset_size, obs_dim, action_dim),
+    learner = LocalLearner(spec, objective(config), synthetic_dataset(dataset_size, obs_dim, action_dim),
                            config.actor_lr, config.critic_lr, torch.device(device), seed=0)
     actor, critic = initial_vectors(spec, seed=0)
     learner.run_round(actor, critic, warmup)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -13,9 +11,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common.turtlebot import GOAL_THRESHOLD, ROBOT_RADIUS, Scene, TurtleBotNavEnv  # noqa: E402
-
-Policy = Callable[[np.ndarray], np.ndarray]
+from common.files import write_with  # noqa: E402
+from common.tasks.base import Policy  # noqa: E402
+from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour  # noqa: E402
+from common.tasks.turtlebot.env import (  # noqa: E402
+    GOAL_THRESHOLD,
+    ROBOT_RADIUS,
+    Scene,
+    TurtleBotNavEnv,
+)
 
 
 def _scene(scene: Scene | Mapping) -> Scene:
@@ -79,16 +83,8 @@ def plot_trajectories(
     axes.set_ylabel("y [m]")
     axes.set_title(title or "TurtleBot trajectories")
     axes.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)  # outside: keep the paths visible
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(handle)
     try:
-        figure.savefig(temporary, dpi=120, bbox_inches="tight")
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+        write_with(path, lambda stream: figure.savefig(stream, format="png", dpi=120, bbox_inches="tight"))
     finally:
         plt.close(figure)
 
@@ -99,8 +95,6 @@ DEMO_SCENE = Scene.on_segment(start=(0.0, 0.0, 0.0), goal=(1.4, 0.0), along=0.5,
 
 def plot_run_trajectories(path: str | Path, learned: Mapping[str, Policy], seed: int = 0) -> None:
     """The four behaviour policies and the learned policies from :data:`DEMO_SCENE`, in one PNG."""
-    from common.turtlebot_behaviours import BEHAVIOUR_LEVELS, make_behaviour
-
     rng = np.random.default_rng(seed)
     policies: dict[str, Policy] = {}
     for level in BEHAVIOUR_LEVELS:
@@ -109,26 +103,3 @@ def plot_run_trajectories(path: str | Path, learned: Mapping[str, Policy], seed:
         policies[f"behaviour: {level}"] = behaviour
     policies.update(learned)
     plot_trajectories(DEMO_SCENE, policies, path, title="paths from one start, goal and obstacle")
-
-
-def plot_compared_runs(run_dirs: list[Path], path: str | Path) -> list[str]:
-    """The behaviours and the final policy (``policy.npz``) of each finished TurtleBot run, FEDORA and baselines
-    alike, from :data:`DEMO_SCENE`; returns the labels drawn. A run that is not a finished TurtleBot run is an
-    error naming its directory and the missing or wrong field."""
-    import yaml
-
-    from common.config import ConfigError
-    from common.reporting import numpy_policy
-
-    learned: dict[str, Policy] = {}
-    for run_dir in map(Path, run_dirs):
-        config_file, policy_file = run_dir / "config.yaml", run_dir / "policy.npz"
-        if not config_file.is_file() or not policy_file.is_file():
-            raise ConfigError(f"{run_dir}: not a finished run (needs config.yaml and policy.npz)")
-        config = yaml.safe_load(config_file.read_text()) or {}
-        if config.get("task") != "turtlebot":
-            raise ConfigError(f"{config_file}: field 'task' = {config.get('task')!r}; expected 'turtlebot'")
-        label = f"learned: {config.get('algorithm')} (seed {config.get('seed')})"
-        learned[label if label not in learned else f"{label} {run_dir.name}"] = numpy_policy(policy_file)
-    plot_run_trajectories(path, learned)
-    return list(learned)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import types
 import typing
 from dataclasses import dataclass, field, fields
@@ -19,6 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from common.algorithm.learner import LocalObjective, local_steps_per_round
+
+PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: configs/<name>.yaml
 
 ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl", "centralized", "individual")
 WEIGHTINGS = ("fedora", "dataset-size", "uniform")
@@ -33,7 +38,7 @@ class ConfigError(ValueError):
 class ExperimentConfig:
     # --- experiment ---
     name: str = "turtlebot-fedora"  # run name prefix and summary label
-    task: str = "turtlebot"  # key in common.tasks.TASKS
+    task: str = "turtlebot"  # a name in common.tasks.TASKS
     algorithm: str = "fedora"  # one of ALGORITHMS
     seed: int = 0
 
@@ -102,24 +107,21 @@ class ExperimentConfig:
         return sum(self.client_mix.values())
 
 
+# Plain TD3-BC clients federated by FedAvg; every algorithm is this with some switches changed.
+_TD3_BC: dict[str, Any] = dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
+                               federated_proximal=0.0, previous_proximal=0.0, local_decay=False,
+                               personal_actor_layers=0)
 ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
-    "fedora": dict(weighting="fedora", federate_critic=True, optimistic_critic=True,
-                   federated_proximal=1.0, previous_proximal=1.0, local_decay=True, personal_actor_layers=0),
-    "fed-a": dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
-                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
-    "fed-ac": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
-                   federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
-    "fed-ac-prox": dict(weighting="dataset-size", federate_critic=True, optimistic_critic=False,
-                        federated_proximal="fedprox_mu", previous_proximal=0.0, local_decay=False,
-                        personal_actor_layers=0),
+    "fedora": {**_TD3_BC, "weighting": "fedora", "federate_critic": True, "optimistic_critic": True,
+               "federated_proximal": 1.0, "previous_proximal": 1.0, "local_decay": True},
+    "fed-a": _TD3_BC,
+    "fed-ac": {**_TD3_BC, "federate_critic": True},
+    "fed-ac-prox": {**_TD3_BC, "federate_critic": True, "federated_proximal": "fedprox_mu"},
     # HDAFL (Yang et al. 2020) as the paper extends it: TD3-BC clients, the actor split into a generic body that
     # is federated (FedAvg) and a client-specific output layer that is not; the critic stays local.
-    "hdafl": dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
-                  federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=1),
-    "centralized": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
-                        federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
-    "individual": dict(weighting="uniform", federate_critic=False, optimistic_critic=False,
-                       federated_proximal=0.0, previous_proximal=0.0, local_decay=False, personal_actor_layers=0),
+    "hdafl": {**_TD3_BC, "personal_actor_layers": 1},
+    "centralized": {**_TD3_BC, "weighting": "uniform"},
+    "individual": {**_TD3_BC, "weighting": "uniform"},
 }
 
 
@@ -194,7 +196,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     """Defaults <- YAML file <- ``--set`` overrides, then resolved and validated."""
     values: dict[str, Any] = {}
     if path is not None:
-        values.update(_read_yaml(Path(path)))
+        path = config_path(path)
+        values.update(_read_yaml(path))
     source = str(path) if path is not None else "defaults"
     _check_known(values, source)
     coerced = {k: _coerce(k, v, source) for k, v in values.items()}
@@ -288,3 +291,53 @@ def from_json(text: str, source: str = "server config") -> ExperimentConfig:
         raise ConfigError(f"{source}: not valid JSON ({error})") from None
     _check_known(values, source)
     return resolve(ExperimentConfig(**{k: _coerce(k, v, source) for k, v in values.items()}), source)
+
+
+def objective(config: ExperimentConfig) -> LocalObjective:
+    """The terms of each client's local update under ``config``'s (resolved) switches."""
+    return LocalObjective(
+        optimistic_critic=bool(config.optimistic_critic),
+        federated_proximal=float(config.federated_proximal or 0.0),
+        previous_proximal=float(config.previous_proximal or 0.0),
+        local_decay=bool(config.local_decay),
+        decay_rate=config.decay_rate,
+        personal_actor_layers=int(config.personal_actor_layers or 0),
+        td3bc_alpha=config.td3bc_alpha,
+        discount=config.discount,
+        tau=config.tau,
+        policy_noise=config.policy_noise,
+        noise_clip=config.noise_clip,
+        policy_delay=config.policy_delay,
+        batch_size=config.batch_size,
+    )
+
+
+def local_steps(config: ExperimentConfig, dataset_size: int) -> int:
+    return local_steps_per_round(config.local_epochs, config.batch_size, dataset_size)
+
+
+def data_dir(config: ExperimentConfig) -> Path:
+    """Where built datasets are cached: the config's ``data_dir``, else $FEDORA_DATA_DIR, else ~/.cache."""
+    if config.data_dir:
+        return Path(config.data_dir).expanduser()
+    return Path(os.environ.get("FEDORA_DATA_DIR", "~/.cache/fedora/datasets")).expanduser()
+
+
+def partition_dir(config: ExperimentConfig) -> Path:
+    """Where this config's client datasets live: built on first use unless ``partition_dir`` is set."""
+    if config.partition_dir:
+        return Path(config.partition_dir).expanduser()
+    mix = "-".join(f"{level}{count}" for level, count in config.client_mix.items())
+    return data_dir(config) / config.task / f"{mix}-n{config.transitions_per_client}-seed{config.seed}"
+
+
+def config_path(name: str | Path) -> Path:
+    """A config file: a path that exists, else a packaged config by name (``pendulum`` or ``pendulum.yaml``)."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    packaged = PACKAGED_CONFIGS / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    if packaged.is_file() and path.parent in (Path("."), Path("configs")):
+        return packaged
+    available = ", ".join(sorted(p.stem for p in PACKAGED_CONFIGS.glob("*.yaml")))
+    raise ConfigError(f"{name}: no such config file (packaged configs: {available})")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.atomic import write_with
+from common.files import write_with
 
 DATASET_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 

@@ -11,8 +11,9 @@ actions. We train TD3 (stable-baselines3) and keep, in a run directory that surv
     evaluations.jsonl       one line per evaluation: step, return mean/std over ``eval_episodes`` episodes
     medium_replay.npz       compressed replay buffer at the medium checkpoint (D4RL's medium-replay)
 
-``stable_baselines3`` is imported only inside the training functions, so loading a committed behaviour
-policy (:mod:`common.mujoco_data`) needs just torch.
+Reproduction tooling, apart from the library a client imports at run time: the committed actors'
+format and loader live in :mod:`common.tasks.mujoco.policies`. ``stable_baselines3`` (the ``train``
+extra) is imported only inside :func:`train_behaviour`.
 """
 
 from __future__ import annotations
@@ -31,16 +32,24 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.atomic import write_json, write_with
+from common.files import write_json, write_with
+from common.tasks.base import episode_outcomes
+from common.tasks.mujoco import HALFCHEETAH, HOPPER, WALKER2D
+from common.tasks.mujoco.levels import BEHAVIOUR_RUNS_DIR
+from common.tasks.mujoco.policies import (
+    ACTOR_FORMAT,
+    actor_from_payload,
+    build_actor_mlp,
+    load_behaviour_policy,
+)
 
-SUPPORTED_ENVS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5")
+TASKS_BY_ENV = {task.env_id: task for task in (HOPPER, HALFCHEETAH, WALKER2D)}
+SUPPORTED_ENVS = tuple(TASKS_BY_ENV)
 # Returns a trained policy must reach to be committed as ``expert`` (mean of >= 10 episodes).
 EXPERT_RETURN_TARGETS = {"Hopper-v5": 3000.0, "HalfCheetah-v5": 7000.0, "Walker2d-v5": 3500.0}
 # Training picks snapshots on evaluation seed 10000; manifests report returns on fresh episodes (no winner's curse).
 EXPORT_EVAL_SEED = 20_000
-DEFAULT_RUNS_DIR = Path(
-    os.environ.get("FEDORA_BEHAVIOUR_RUNS", Path(__file__).resolve().parent.parent / ".behaviour-runs")
-)
+DEFAULT_RUNS_DIR = BEHAVIOUR_RUNS_DIR
 
 
 @dataclass
@@ -69,17 +78,6 @@ def set_seed(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def build_actor_mlp(obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...] | list[int]) -> nn.Sequential:
-    """The exported behaviour actor: ReLU MLP with a tanh output in [-1, 1] (TD3's deterministic actor)."""
-    layers: list[nn.Module] = []
-    width = obs_dim
-    for hidden in hidden_sizes:
-        layers += [nn.Linear(width, hidden), nn.ReLU()]
-        width = hidden
-    layers += [nn.Linear(width, action_dim), nn.Tanh()]
-    return nn.Sequential(*layers)
-
-
 def export_actor(model, env_id: str) -> dict:
     """A plain-torch payload of the SB3 TD3 actor: ``torch.load`` + :func:`build_actor_mlp` restore it."""
     mu = model.policy.actor.mu  # nn.Sequential(Linear, ReLU, ..., Linear, Tanh)
@@ -89,7 +87,7 @@ def export_actor(model, env_id: str) -> dict:
     plain.load_state_dict({k: v.detach().cpu().clone() for k, v in mu.state_dict().items()})
     space = model.action_space
     return {
-        "format": "fedora-behaviour-actor-v1",
+        "format": ACTOR_FORMAT,
         "env_id": env_id,
         "obs_dim": int(linears[0].in_features),
         "action_dim": int(linears[-1].out_features),
@@ -101,59 +99,18 @@ def export_actor(model, env_id: str) -> dict:
     }
 
 
-def actor_from_payload(payload: dict) -> Callable[[np.ndarray], np.ndarray]:
-    """Deterministic ``obs batch [B, obs_dim] -> action batch [B, act_dim]`` from an :func:`export_actor` payload."""
-    net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
-    net.load_state_dict(payload["state_dict"])
-    net.eval()
-    low = np.asarray(payload["action_low"], dtype=np.float32)
-    high = np.asarray(payload["action_high"], dtype=np.float32)
-
-    def act(observations: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            squashed = net(torch.as_tensor(np.asarray(observations, dtype=np.float32))).numpy()
-        return low + 0.5 * (squashed + 1.0) * (high - low)  # SB3's unscale_action
-
-    return act
-
-
 def evaluate_policy(
     act: Callable[[np.ndarray], np.ndarray] | None, env_id: str, episodes: int = 10, seed: int = 10_000
 ) -> np.ndarray:
-    """Undiscounted return of ``episodes`` episodes (``act=None``: uniform random actions), one env per episode
-    stepped in lock-step so the actor runs on batches."""
-    import gymnasium as gym
-
+    """Undiscounted return of ``episodes`` episodes (``act=None``: uniform random actions), stepped in
+    lock-step so the actor runs on batches."""
+    act = act or load_behaviour_policy(env_id, "random", seed=seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small batches: extra threads only spin on a busy machine
     try:
-        return _run_episodes(act, env_id, episodes, seed, gym)
+        return episode_outcomes(TASKS_BY_ENV[env_id], lambda observations, _: act(observations), episodes, seed)[0]
     finally:
         torch.set_num_threads(threads)
-
-
-def _run_episodes(act, env_id: str, episodes: int, seed: int, gym) -> np.ndarray:
-    envs = [gym.make(env_id) for _ in range(episodes)]
-    rng = np.random.default_rng(seed)
-    observations = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
-    returns = np.zeros(episodes)
-    alive = np.ones(episodes, dtype=bool)
-    low, high = envs[0].action_space.low, envs[0].action_space.high
-    while alive.any():
-        index = np.flatnonzero(alive)
-        if act is None:
-            actions = rng.uniform(low, high, size=(len(index), len(low))).astype(np.float32)
-        else:
-            actions = act(observations[index])
-        for row, i in enumerate(index):
-            obs, reward, terminated, truncated, _ = envs[i].step(actions[row])
-            observations[i] = obs
-            returns[i] += reward
-            if terminated or truncated:
-                alive[i] = False
-    for env in envs:
-        env.close()
-    return returns
 
 
 def library_versions() -> dict[str, str]:
@@ -196,20 +153,6 @@ def restore_buffer(buffer, path: Path) -> None:
         if not buffer.dones[last, 0]:
             buffer.dones[last, 0] = 1.0
             buffer.timeouts[last, 0] = 1.0
-
-
-def replay_to_transitions(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """SB3 buffer rows -> D4RL field names: ``terminals`` are dones that were not truncations."""
-    dones = arrays["dones"].astype(bool)
-    timeouts = arrays["timeouts"].astype(bool)
-    return {
-        "observations": arrays["observations"].astype(np.float32),
-        "actions": arrays["actions"].astype(np.float32),
-        "rewards": arrays["rewards"].astype(np.float32),
-        "next_observations": arrays["next_observations"].astype(np.float32),
-        "terminals": (dones & ~timeouts).astype(np.float32),
-        "timeouts": timeouts.astype(np.float32),
-    }
 
 
 # ----------------------------------------------------------------------------- training
@@ -420,11 +363,11 @@ def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bo
 
 
 def _as_fedora_command(command: str | None) -> str | None:
-    """``/path/common/data_cli.py train-behaviour ...`` (``python -m common.data_cli``) -> ``fedora data ...``."""
+    """``/path/to/venv/bin/fedora data train-behaviour ...`` -> ``fedora data train-behaviour ...``."""
     if command is None:
         return None
     program, _, rest = command.partition(" ")
-    return f"fedora data {rest}" if program.endswith("data_cli.py") else command
+    return f"fedora {rest}" if Path(program).name == "fedora" else command
 
 
 def _manifest(env_id: str, level: str, state: dict | None, step: int | None, returns: np.ndarray, extra: dict) -> dict:

@@ -6,40 +6,41 @@ import csv
 import io
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 import torch
+from matplotlib import pyplot as plt
+from torch.utils.tensorboard import SummaryWriter
 
-from common.aggregation import weight_entropy
-from common.atomic import atomic_open, write_json, write_with
-from common.config import ExperimentConfig, to_yaml
-from common.networks import Actor
+from common.algorithm.aggregation import weight_entropy
+from common.algorithm.networks import Actor
+from common.algorithm.report import METRIC_FIELDS, ClientReport
+from common.files import atomic_open, write_json, write_with
+from common.runs.config import ExperimentConfig, to_yaml
+from common.tasks.base import EpisodeStats, normalized_score
+
+matplotlib.use("Agg")  # files only, never a window
 
 
 @dataclass(frozen=True)
-class ClientRound:
-    """One client's reply in one round, as the server saw it."""
+class AggregatedRound:
+    """What the server made of one round's replies."""
 
-    name: str
-    dataset_size: int
-    policy_value: float  # J_i
-    federated_policy_value: float  # J_fed
-    local_decay: float
-    critic_loss: float
-    actor_loss: float
-    bc_loss: float
-    actor_weight: float  # w_i for the actor
-    critic_weight: float  # w_i for the critic
+    clients: list[ClientReport]  # the replies that entered the average, in order
+    actor_weights: np.ndarray  # w_i of the actor average
+    critic_weights: np.ndarray  # w_i of the critic average
+    dropped: list[str]  # clients asked this round whose reply was lost or refused
 
 
 ROUND_COLUMNS = ("round", "server_return", "server_return_std", "normalized_score", "success_rate", "collision_rate",
                  "clients_used", "clients_dropped", "dropped_clients", "weight_entropy", "max_weight",
                  "max_weight_client", "round_wall_s", "elapsed_s")
-CLIENT_FIELDS = ("policy_value", "federated_policy_value", "actor_weight", "critic_weight", "local_decay",
-                 "critic_loss", "actor_loss", "bc_loss")
+# Per-client columns are "<field>/<client>": every field of the client report's LocalMetrics, and its weights.
+CLIENT_FIELDS = (*METRIC_FIELDS, "actor_weight", "critic_weight")
 
 
 def write_resolved_config(run_dir: Path, config: ExperimentConfig) -> Path:
@@ -53,10 +54,10 @@ class RunRecorder:
     """Collects one row per round and keeps every output file current (each written atomically)."""
 
     def __init__(self, run_dir: Path, config: ExperimentConfig, references: tuple[float, float],
-                 client_levels: dict[str, str] | None = None, resume_after: int = 0) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-
+                 client_levels: dict[str, str] | None = None, resume_after: int = 0,
+                 reports_success: bool = False) -> None:
         self.run_dir, self.config, self.references = run_dir, config, references
+        self.reports_success = reports_success
         self.client_levels = client_levels or {}
         # A resumed run keeps the rows of the rounds its checkpoint covers, and only those.
         self.rows: list[dict[str, Any]] = [row for row in read_metrics(run_dir / "metrics.csv")
@@ -65,38 +66,39 @@ class RunRecorder:
         run_dir.mkdir(parents=True, exist_ok=True)
         self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
 
-    def record_round(self, server_round: int, clients: list[ClientRound], dropped: list[str],
-                     evaluation: dict[str, float] | None, round_wall_s: float) -> str:
+    def record_round(self, server_round: int, aggregated: AggregatedRound | None, evaluation: EpisodeStats | None,
+                     round_wall_s: float) -> str:
         """Store the round and return its one-line progress summary."""
+        clients = aggregated.clients if aggregated else []
+        dropped = aggregated.dropped if aggregated else []
         row: dict[str, Any] = {"round": server_round, "clients_used": len(clients), "clients_dropped": len(dropped),
                                "dropped_clients": " ".join(dropped), "round_wall_s": round(round_wall_s, 3),
                                "elapsed_s": round(time.monotonic() - self.started, 3)}
         if evaluation is not None:
-            row.update(server_return=evaluation["mean_return"], server_return_std=evaluation["std_return"],
-                       normalized_score=self.normalized(evaluation["mean_return"]),
-                       success_rate=evaluation["success_rate"], collision_rate=evaluation["collision_rate"])
-        if clients:
-            weights = np.array([c.actor_weight for c in clients])
-            best = int(weights.argmax())
-            row.update(weight_entropy=weight_entropy(weights), max_weight=float(weights[best]),
-                       max_weight_client=clients[best].name)
-        for client in clients:
-            for name in CLIENT_FIELDS:
-                row[f"{name}/{client.name}"] = getattr(client, name)
+            row.update(server_return=evaluation.mean_return, server_return_std=evaluation.std_return,
+                       normalized_score=self.normalized(evaluation.mean_return),
+                       success_rate=evaluation.success_rate, collision_rate=evaluation.collision_rate)
+        if aggregated and clients:
+            best = int(aggregated.actor_weights.argmax())
+            row.update(weight_entropy=weight_entropy(aggregated.actor_weights),
+                       max_weight=float(aggregated.actor_weights[best]), max_weight_client=clients[best].name)
+            for client, actor_weight, critic_weight in zip(clients, aggregated.actor_weights, aggregated.critic_weights):
+                values = {**asdict(client.metrics), "actor_weight": float(actor_weight),
+                          "critic_weight": float(critic_weight)}
+                row.update({f"{name}/{client.name}": values[name] for name in CLIENT_FIELDS})
         self.rows.append(row)
         self._write_tensorboard(row)
         self._write_csv()
         return self.progress_line(row)
 
     def normalized(self, episode_return: float) -> float:
-        random_return, expert_return = self.references
-        return 100.0 * (episode_return - random_return) / (expert_return - random_return)
+        return normalized_score(episode_return, self.references)
 
     def progress_line(self, row: dict[str, Any]) -> str:
         parts = [f"round {row['round']:>3}/{self.config.rounds}"]
         if "server_return" in row:
             parts.append(f"return {row['server_return']:9.2f}  score {row['normalized_score']:6.1f}")
-            if self.config.task == "turtlebot":
+            if self.reports_success:
                 parts.append(f"success {row['success_rate']:4.0%}  collision {row['collision_rate']:4.0%}")
         if "max_weight" in row:
             level = self.client_levels.get(row["max_weight_client"])
@@ -122,18 +124,19 @@ class RunRecorder:
         with atomic_open(self.run_dir / "metrics.csv", "w") as stream:
             stream.write(buffer.getvalue())
 
-    def finish(self, final_evaluation: dict[str, float], final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    def finish(self, final_evaluation: EpisodeStats, final_round: int,
+               extra: dict[str, Any] | None = None) -> dict[str, Any]:
         summary = {
             "config_name": self.config.name,
             "task": self.config.task,
             "algorithm": self.config.algorithm,
             "seed": self.config.seed,
             "rounds": final_round,
-            "final_return": final_evaluation["mean_return"],
-            "final_return_std": final_evaluation["std_return"],
-            "final_normalized_score": self.normalized(final_evaluation["mean_return"]),
-            "final_success_rate": final_evaluation["success_rate"],
-            "final_collision_rate": final_evaluation["collision_rate"],
+            "final_return": final_evaluation.mean_return,
+            "final_return_std": final_evaluation.std_return,
+            "final_normalized_score": self.normalized(final_evaluation.mean_return),
+            "final_success_rate": final_evaluation.success_rate,
+            "final_collision_rate": final_evaluation.collision_rate,
             "final_eval_episodes": self.config.final_eval_episodes,
             "reference_returns": {"random": self.references[0], "expert": self.references[1]},
             "wall_time_s": time.monotonic() - self.started,
@@ -146,11 +149,6 @@ class RunRecorder:
         return summary
 
     def plot(self) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         evaluated = [r for r in self.rows if "server_return" in r]
         figure, axis = plt.subplots(figsize=(6, 4))
         axis.plot([r["round"] for r in evaluated], [r["normalized_score"] for r in evaluated], marker=".")
@@ -172,8 +170,6 @@ class RunRecorder:
         self._save_figure(figure, "client_weights.png")
 
     def _save_figure(self, figure: Any, name: str) -> None:
-        import matplotlib.pyplot as plt
-
         figure.tight_layout()
         write_with(self.run_dir / name, lambda stream: figure.savefig(stream, format="png", dpi=120))
         plt.close(figure)
@@ -234,3 +230,9 @@ def numpy_policy(path: Path):
 
     return act
 
+
+
+def load_checkpoint(path: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]]:
+    payload = torch.load(path, weights_only=True)
+    return (int(payload["round"]), payload["actor"].numpy(), payload["critic"].numpy(),
+            (str(payload["actor_fingerprint"]), str(payload["critic_fingerprint"])))

@@ -23,7 +23,7 @@ from collections.abc import Callable
 import gymnasium
 import numpy as np
 
-from common.turtlebot import (
+from common.tasks.turtlebot.env import (
     BEAM_ANGLES,
     DISTANCE_SCALE,
     DT,

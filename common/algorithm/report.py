@@ -1,0 +1,110 @@
+"""What a client reports after one round: defined once, used by the learner, the client, the strategy and the recorder.
+
+A report is the two packed vectors, |D_i| and the scalars of :class:`LocalMetrics`; never a
+dataset row. On the wire (Flower's ``FitRes``) the vectors are the parameters, |D_i| is
+``num_examples`` and every other field is one metrics entry whose key is the field's name
+in kebab-case. Adding a metric is one new field of :class:`LocalMetrics`, set by the learner:
+the wire, the server's checks and metrics.csv follow from it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+
+class ReportError(ValueError):
+    """A reply that is not shaped like a client report; the message names the field."""
+
+
+@dataclass(frozen=True)
+class LocalMetrics:
+    """The scalars a client measures in its round; the server records each as ``<field>/<client>``."""
+
+    policy_value: float  # J_i = E_{s~D_i} Q_i,1(s, pi_i(s)) after training
+    federated_policy_value: float  # J_i^fed = E_{s~D_i} Q_fed,1(s, pi_fed(s)) before training
+    local_decay: float  # weight on L_local for the next round
+    local_steps: int
+    critic_loss: float
+    actor_loss: float
+    bc_loss: float  # mean ||pi(s) - a||^2, how far the policy is from the behaviour data
+
+
+METRIC_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(LocalMetrics))
+_METRIC_TYPES = {f.name: (int if f.type in (int, "int") else float) for f in fields(LocalMetrics)}
+
+
+@dataclass(frozen=True)
+class LocalUpdate:
+    """The learner's result of one round: pi_i, Q_i and what it measured."""
+
+    actor_vector: np.ndarray
+    critic_vector: np.ndarray
+    metrics: LocalMetrics
+
+
+@dataclass(frozen=True)
+class ClientReport:
+    """One client's reply to one round, as it travels."""
+
+    name: str
+    dataset_size: int  # |D_i|
+    update: LocalUpdate
+    actor_fingerprint: str
+    critic_fingerprint: str
+
+    @property
+    def metrics(self) -> LocalMetrics:
+        return self.update.metrics
+
+    def to_wire(self) -> tuple[list[np.ndarray], int, dict[str, bool | bytes | float | int | str]]:
+        """(parameters, num_examples, metrics) of a Flower ``FitRes``."""
+        metrics: dict[str, bool | bytes | float | int | str] = {
+            "client-name": self.name,
+            "actor-fingerprint": self.actor_fingerprint,
+            "critic-fingerprint": self.critic_fingerprint,
+        }
+        metrics.update({wire_key(name): value for name, value in asdict(self.metrics).items()})
+        return [self.update.actor_vector, self.update.critic_vector], self.dataset_size, metrics
+
+    @classmethod
+    def from_wire(cls, parameters: list[np.ndarray], num_examples: int, metrics: Mapping[str, object]) -> ClientReport:
+        """The inverse of :meth:`to_wire`; raises :class:`ReportError` naming the first field that is wrong."""
+        if len(parameters) != 2:
+            raise ReportError(f"parameters: expected 2 vectors (actor, critic), got {len(parameters)}")
+        values = {name: _number(metrics, name) for name in METRIC_FIELDS}
+        return cls(
+            name=_text(metrics, "client-name"),
+            dataset_size=int(num_examples),
+            update=LocalUpdate(parameters[0], parameters[1], LocalMetrics(**values)),  # type: ignore[arg-type]
+            actor_fingerprint=_text(metrics, "actor-fingerprint"),
+            critic_fingerprint=_text(metrics, "critic-fingerprint"),
+        )
+
+
+def wire_key(field_name: str) -> str:
+    return field_name.replace("_", "-")
+
+
+def _text(metrics: Mapping[str, object], key: str) -> str:
+    value = metrics.get(key)
+    if not isinstance(value, str):
+        raise ReportError(f"metrics: field '{key}' = {value!r} is not a string")
+    return value
+
+
+def _number(metrics: Mapping[str, object], name: str) -> float | int:
+    key = wire_key(name)
+    value = metrics.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ReportError(f"metrics: field '{key}' = {value!r} is not a number")
+    if _METRIC_TYPES[name] is int and not float(value).is_integer():
+        raise ReportError(f"metrics: field '{key}' = {value!r} is not an integer")
+    return _METRIC_TYPES[name](value)  # finiteness is the server's check, so that it can name the client
+
+
+def non_finite_metrics(metrics: LocalMetrics) -> list[str]:
+    return [name for name, value in asdict(metrics).items() if not math.isfinite(value)]

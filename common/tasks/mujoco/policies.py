@@ -1,0 +1,139 @@
+"""The committed MuJoCo behaviour policies (``behaviours/<env>/<level>.pt`` + ``.json``) and their references.
+
+Levels follow D4RL: ``random`` (uniform actions), ``medium`` (a checkpoint at about a third of the expert's
+return), ``expert`` (the trained policy), ``medium-replay`` (the training replay buffer up to the medium
+checkpoint). A committed actor is a plain ReLU MLP with a tanh output (TD3's deterministic actor), saved as
+a torch payload that needs nothing but torch to run (:func:`actor_from_payload`); its manifest records the
+command, seed, steps, library versions and the return measured on fresh episodes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from common.data.transitions import DatasetError
+from common.tasks.base import normalized_score as base_normalized_score
+
+LEVELS = ("random", "medium", "medium-replay", "expert")
+ENV_FAMILIES = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d"}
+# D4RL's published reference returns (random, expert) for its v2 MuJoCo datasets (d4rl/infos.py).
+D4RL_REFERENCE_RETURNS = {
+    "hopper": (-20.272305, 3234.3),
+    "halfcheetah": (-280.178953, 12135.0),
+    "walker2d": (1.629008, 4592.3),
+}
+BEHAVIOURS_DIR = Path(__file__).resolve().parent / "behaviours"  # package data: found in an installed copy too
+ACTOR_FORMAT = "fedora-behaviour-actor-v1"
+
+
+def resolve_env_id(env_id: str) -> str:
+    """``Hopper-v5``, ``hopper`` or a D4RL name like ``hopper-medium-v2`` -> ``Hopper-v5``."""
+    if env_id in ENV_FAMILIES:
+        return env_id
+    family = env_id.lower().split("-")[0].split("/")[-1]
+    for resolved, known in ENV_FAMILIES.items():
+        if family == known:
+            return resolved
+    raise DatasetError(f"env_id: unknown environment '{env_id}' (expected one of {', '.join(ENV_FAMILIES)})")
+
+
+def check_level(level: str) -> str:
+    if level not in LEVELS:
+        raise DatasetError(f"level: unknown level '{level}' (expected one of {', '.join(LEVELS)})")
+    return level
+
+
+def build_actor_mlp(obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...] | list[int]) -> nn.Sequential:
+    """The exported behaviour actor: ReLU MLP with a tanh output in [-1, 1] (TD3's deterministic actor)."""
+    layers: list[nn.Module] = []
+    width = obs_dim
+    for hidden in hidden_sizes:
+        layers += [nn.Linear(width, hidden), nn.ReLU()]
+        width = hidden
+    layers += [nn.Linear(width, action_dim), nn.Tanh()]
+    return nn.Sequential(*layers)
+
+
+def actor_from_payload(payload: dict) -> Callable[[np.ndarray], np.ndarray]:
+    """Deterministic ``obs batch [B, obs_dim] -> action batch [B, act_dim]`` from an :func:`export_actor` payload."""
+    net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
+    net.load_state_dict(payload["state_dict"])
+    net.eval()
+    low = np.asarray(payload["action_low"], dtype=np.float32)
+    high = np.asarray(payload["action_high"], dtype=np.float32)
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            squashed = net(torch.as_tensor(np.asarray(observations, dtype=np.float32))).numpy()
+        return low + 0.5 * (squashed + 1.0) * (high - low)  # SB3's unscale_action
+
+    return act
+
+
+def load_behaviour_manifest(env_id: str, level: str, behaviours_dir: str | Path | None = None) -> dict:
+    env_id, level = resolve_env_id(env_id), check_level(level)
+    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}.json"
+    if not path.is_file():
+        raise DatasetError(
+            f"{path}: no behaviour manifest for {env_id} {level} "
+            f"(train with `fedora data train-behaviour {env_id}`, then `fedora data export-behaviour`)"
+        )
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise DatasetError(f"{path}: not valid JSON ({error})") from None
+
+
+def load_behaviour_policy(
+    env_id: str, level: str, behaviours_dir: str | Path | None = None, seed: int = 0
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``obs batch [B, obs_dim] -> action batch [B, act_dim]``. ``random`` samples uniform actions from a
+    generator seeded with ``seed``; ``medium`` / ``expert`` run the committed actor MLP (torch only, no SB3)."""
+    env_id, level = resolve_env_id(env_id), check_level(level)
+    if level == "medium-replay":
+        raise DatasetError(f"level: '{level}' is a replay buffer, not a policy; it has no behaviour policy to load")
+    if level == "random":
+        env = gym.make(env_id)  # only the action bounds are needed
+        space = env.action_space
+        env.close()
+        low, high = space.low.astype(np.float32), space.high.astype(np.float32)
+        rng = np.random.default_rng(seed)
+        return lambda observations: rng.uniform(low, high, size=(len(observations), len(low))).astype(np.float32)
+    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}.pt"
+    if not path.is_file():
+        raise DatasetError(
+            f"{path}: no behaviour policy for {env_id} {level} "
+            f"(train with `fedora data train-behaviour {env_id}`, then `fedora data export-behaviour`)"
+        )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        return actor_from_payload(payload)
+    except Exception as error:  # a truncated or foreign file: one clear error
+        raise DatasetError(f"{path}: not a readable behaviour actor ({type(error).__name__}: {error})") from None
+
+
+def reference_returns(
+    env_id: str, reference: str = "v5", behaviours_dir: str | Path | None = None
+) -> tuple[float, float]:
+    """(R_random, R_expert). ``d4rl``: D4RL's published v2 references; ``v5``: measured here, read from the
+    ``random.json`` / ``expert.json`` behaviour manifests."""
+    env_id = resolve_env_id(env_id)
+    if reference == "d4rl":
+        return D4RL_REFERENCE_RETURNS[ENV_FAMILIES[env_id]]
+    if reference != "v5":
+        raise DatasetError(f"reference: unknown reference '{reference}' (expected 'v5' or 'd4rl')")
+    random_return = load_behaviour_manifest(env_id, "random", behaviours_dir)["return_mean"]
+    expert_return = load_behaviour_manifest(env_id, "expert", behaviours_dir)["return_mean"]
+    return float(random_return), float(expert_return)
+
+
+def normalized_score(env_id: str, episode_return, reference: str = "v5", behaviours_dir: str | Path | None = None):
+    """:func:`common.tasks.base.normalized_score` against the committed (``v5``) or D4RL's references."""
+    return base_normalized_score(episode_return, reference_returns(env_id, reference, behaviours_dir))
