@@ -22,15 +22,18 @@ import json
 import os
 import platform
 import shlex
+import shutil
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from common.files import write_json, write_with
 from common.tasks.base import episode_outcomes
@@ -178,8 +181,7 @@ def read_evaluations(run_dir: Path) -> list[dict]:
 def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bool = True) -> Path:
     """Train (or resume) TD3 on ``config.env_id`` in ``run_dir``; return ``run_dir``. Safe to kill at any time:
     the next call resumes from the last committed checkpoint."""
-    import gymnasium as gym
-    from stable_baselines3 import TD3
+    from stable_baselines3 import TD3  # the `train` extra, needed only here
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
@@ -318,8 +320,6 @@ def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, progress: bo
 
         def _on_training_start(self) -> None:
             if progress:
-                from tqdm import tqdm
-
                 self.bar = tqdm(
                     total=config.total_steps,
                     initial=int(model.num_timesteps),
@@ -451,8 +451,6 @@ def export_behaviours(
     run's ``medium_replay.npz`` rewritten to match); without one, the training run's pick against the target.
     With ``with_medium_replay`` the medium-replay buffer is copied too (tens of MB, so opt-in; without it builds
     read the run directory's copy)."""
-    import shutil
-
     run_dir, target_dir = Path(run_dir), Path(out_dir) / env_id
     state = read_state(run_dir)
     evaluations = read_evaluations(run_dir)

@@ -22,7 +22,11 @@ import shutil
 import warnings
 from pathlib import Path
 
+import gymnasium as gym
+import h5py
+import minari
 import numpy as np
+from minari.data_collector import EpisodeBuffer
 
 from common.data.transitions import (
     DATASET_FIELDS,
@@ -56,10 +60,6 @@ def write_minari_dataset(
     ref_scores: tuple[float, float] | None = None,
 ) -> Path:
     """Write ``episodes`` as Minari dataset ``dataset_id`` under ``root``; atomic: staged, then renamed."""
-    import gymnasium as gym  # heavy optional extras of the writer, imported when a dataset is written
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     root = Path(root or datasets_root())
     final = dataset_dir(dataset_id, root)
     if final.exists() and not overwrite:
@@ -156,13 +156,6 @@ def load_minari(dataset: str | Path) -> TransitionDataset:
     metadata = read_minari_metadata(data_dir)
     data_format = metadata.get("data_format", "hdf5")
     if data_format != "hdf5":
-        try:
-            import minari
-        except ImportError:
-            raise DatasetError(
-                f"{data_dir / 'metadata.json'}: field 'data_format' is '{data_format}'; "
-                "reading it needs the minari package"
-            ) from None
         loaded = minari.MinariDataset(str(data_dir))
         return episodes_to_dataset(
             (
@@ -175,8 +168,6 @@ def load_minari(dataset: str | Path) -> TransitionDataset:
 
 
 def _load_minari_hdf5(file_path: Path) -> TransitionDataset:
-    import h5py
-
     if not file_path.is_file():
         raise DatasetError(f"{file_path}: missing Minari data file")
     try:
@@ -202,8 +193,6 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
     unknown (the row flagged ``timeouts`` and an unflagged final row) are dropped, as D4RL's ``qlearning_dataset``
     does, and the row before each dropped one becomes the episode's truncated end. Terminal rows are kept (their
     s' is masked by d = 1 in the TD target)."""
-    import h5py
-
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such dataset file")

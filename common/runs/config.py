@@ -337,7 +337,7 @@ def config_path(name: str | Path) -> Path:
     if path.is_file():
         return path
     packaged = PACKAGED_CONFIGS / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
-    if packaged.is_file() and path.parent in (Path("."), Path("configs")):
+    if packaged.is_file() and path.parent.name in ("", "configs"):
         return packaged
     available = ", ".join(sorted(p.stem for p in PACKAGED_CONFIGS.glob("*.yaml")))
     raise ConfigError(f"{name}: no such config file (packaged configs: {available})")

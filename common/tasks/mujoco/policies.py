@@ -77,14 +77,19 @@ def actor_from_payload(payload: dict) -> Callable[[np.ndarray], np.ndarray]:
     return act
 
 
+def committed_file(env_id: str, level: str, suffix: str, behaviours_dir: str | Path | None = None) -> Path:
+    """``behaviours/<env>/<level><suffix>``, or an error saying how to make it."""
+    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}{suffix}"
+    if not path.is_file():
+        what = "manifest" if suffix == ".json" else "policy"
+        raise DatasetError(f"{path}: no behaviour {what} for {env_id} {level} (train with `fedora data "
+                           f"train-behaviour {env_id}`, then `fedora data export-behaviour`)")
+    return path
+
+
 def load_behaviour_manifest(env_id: str, level: str, behaviours_dir: str | Path | None = None) -> dict:
     env_id, level = resolve_env_id(env_id), check_level(level)
-    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}.json"
-    if not path.is_file():
-        raise DatasetError(
-            f"{path}: no behaviour manifest for {env_id} {level} "
-            f"(train with `fedora data train-behaviour {env_id}`, then `fedora data export-behaviour`)"
-        )
+    path = committed_file(env_id, level, ".json", behaviours_dir)
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as error:
@@ -106,12 +111,7 @@ def load_behaviour_policy(
         low, high = space.low.astype(np.float32), space.high.astype(np.float32)
         rng = np.random.default_rng(seed)
         return lambda observations: rng.uniform(low, high, size=(len(observations), len(low))).astype(np.float32)
-    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}.pt"
-    if not path.is_file():
-        raise DatasetError(
-            f"{path}: no behaviour policy for {env_id} {level} "
-            f"(train with `fedora data train-behaviour {env_id}`, then `fedora data export-behaviour`)"
-        )
+    path = committed_file(env_id, level, ".pt", behaviours_dir)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         return actor_from_payload(payload)
