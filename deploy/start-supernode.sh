@@ -10,7 +10,8 @@ usage() {
     cat <<EOF
 usage: $(basename "$0") --superlink HOST:PORT --ca-cert FILE --key FILE --dataset FILE.npz
                         [--name NAME] [--state-dir DIR] [--runtime-port PORT]
-                        [--isolation subprocess|process] [-- EXTRA flower-supernode ARGS]
+                        [--isolation subprocess|process] [--runtime-host HOST] [--superexec-secret FILE]
+                        [-- EXTRA flower-supernode ARGS]
 
   --superlink HOST:PORT  the SuperLink; HOST must be one of the names in its certificate
   --ca-cert FILE         the CA certificate that signed the SuperLink's certificate (ca.crt)
@@ -20,10 +21,13 @@ usage: $(basename "$0") --superlink HOST:PORT --ca-cert FILE --key FILE --datase
   --name NAME            the client's name in the run's metrics (default: the key's file name, e.g. client-000)
   --state-dir DIR        keeps this client's FEDORA state across restarts (default: \$FEDORA_SUPERNODE_STATE
                          or ./supernode-state/NAME)
-  --runtime-port PORT    the local port the ClientApp runtime connects to (default 9094; listens on 127.0.0.1
-                         unless --isolation process, which listens on 0.0.0.0 for a separate flwr-clientapp)
+  --runtime-port PORT    the port of the ClientApp runtime API (default 9094)
+  --runtime-host HOST    where that API listens (default 127.0.0.1: only this host's own processes reach it)
   --isolation M          subprocess (default): the SuperNode runs the ClientApp itself; process: a separate
-                         flower-superexec connects to the runtime port and runs it
+                         flower-superexec connects to the runtime API and runs it, authenticated by a secret
+  --superexec-secret F   with --isolation process: the secret the SuperExec must present (default: STATE_DIR/
+                         superexec.secret, made on first use, mode 600); give the same file to flower-superexec
+                         --superexec-auth-secret-file. Without it anyone reaching the API could pose as the ClientApp
 EOF
 }
 
@@ -34,7 +38,9 @@ dataset=""
 name=""
 state_dir=""
 runtime_port=9094
+runtime_host=127.0.0.1
 isolation=subprocess
+secret=""
 extra=()
 while [[ $# -gt 0 ]]; do
     case $1 in
@@ -46,6 +52,8 @@ while [[ $# -gt 0 ]]; do
         --state-dir) state_dir=${2:?--state-dir needs a directory}; shift 2 ;;
         --runtime-port) runtime_port=${2:?--runtime-port needs a number}; shift 2 ;;
         --isolation) isolation=${2:?--isolation needs subprocess or process}; shift 2 ;;
+        --runtime-host) runtime_host=${2:?--runtime-host needs an address}; shift 2 ;;
+        --superexec-secret) secret=${2:?--superexec-secret needs a file}; shift 2 ;;
         --) shift; extra=("$@"); break ;;
         -h|--help) usage; exit 0 ;;
         *) echo "$(basename "$0"): unknown argument $1" >&2; usage >&2; exit 2 ;;
@@ -66,10 +74,15 @@ for value in "$name" "$state_dir" "$dataset"; do
     no_quotes "node-config value" "$value"
 done
 mkdir -p "$state_dir"
+auth=()
 if [[ $isolation == process ]]; then
-    runtime_host=0.0.0.0
-else
-    runtime_host=127.0.0.1
+    secret=$(absolute_path "${secret:-$state_dir/superexec.secret}")
+    if [[ ! -s $secret ]]; then
+        need_command openssl
+        (umask 077 && openssl rand -hex 32 | tr -d '\n' > "$secret")
+        echo "made the SuperExec secret $secret: pass it to flower-superexec --superexec-auth-secret-file"
+    fi
+    auth=(--superexec-auth-secret-file "$secret")
 fi
 
 echo "SuperNode $name -> $superlink (dataset $dataset, state $state_dir)"
@@ -78,6 +91,6 @@ FLWR_HOME=$state_dir/flwr-home exec flower-supernode \
     --root-certificates "$(absolute_path "$ca_cert")" \
     --auth-supernode-private-key "$(absolute_path "$key")" \
     --isolation "$isolation" \
-    --host "$runtime_host" --port "$runtime_port" \
+    --host "$runtime_host" --port "$runtime_port" "${auth[@]}" \
     --node-config "dataset-path='$dataset' client-name='$name' state-dir='$state_dir'" \
     "${extra[@]}"

@@ -11,6 +11,7 @@ state across SuperNode restarts).
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,7 @@ from common.runs.config import (
 from common.seeds import client_seed
 
 STATE_KEY = "fedora"
+RUN_KEY = re.compile(r"[0-9a-f]{16,64}")  # the server's id of its run: names this run's state files
 log = logging.getLogger("fedora.client")
 
 
@@ -45,19 +47,26 @@ class FedoraClient(NumPyClient):
         self.node_config = dict(context.node_config)
         self.name = str(self.node_config.get("client-name") or client_name(int(self.node_config.get("partition-id", 0))))
 
+    def get_properties(self, config: dict) -> dict:
+        """The server orders clients by name when it samples them."""
+        return {"client-name": self.name}
+
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
         experiment = from_json(str(config["experiment"]))
         source = self.dataset_path(experiment)
         dataset = load_npz(source)
         check_matches_model(dataset, int(config["obs-dim"]), int(config["action-dim"]), str(source))
-        learner = self.restore_learner(experiment, dataset, float(config["max-action"]))
+        run_key = str(config.get("run-key", ""))
+        if RUN_KEY.fullmatch(run_key) is None:
+            raise ValueError(f"{self.name}: the server's fit config has no valid 'run-key' ({run_key!r})")
+        learner = self.restore_learner(experiment, dataset, float(config["max-action"]), run_key)
         expected = (learner.spec.actor_fingerprint(), learner.spec.critic_fingerprint())
         if (config["actor-fingerprint"], config["critic-fingerprint"]) != expected:
             raise ValueError(f"{self.name}: server model layout {config['actor-fingerprint']}, "
                              f"{config['critic-fingerprint']} does not match this client's {expected}")
         federated_critic = parameters[1] if experiment.federate_critic else None
         update = learner.run_round(parameters[0], federated_critic, local_steps(experiment, len(dataset)))
-        self.save_learner(learner)
+        self.save_learner(learner, run_key)
         return ClientReport(self.name, len(dataset), update, *expected).to_wire()
 
     def dataset_path(self, experiment: ExperimentConfig) -> Path:
@@ -65,35 +74,39 @@ class FedoraClient(NumPyClient):
             return Path(str(self.node_config["dataset-path"])).expanduser()
         return client_dataset_path(partition_dir(experiment), int(self.node_config["partition-id"]))
 
-    def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float) -> LocalLearner:
+    def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float,
+                        run_key: str) -> LocalLearner:
         torch.set_num_threads(experiment.torch_threads)
         spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
         learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
                                training_device(experiment.device), client_seed(experiment.seed, self.name))
-        saved = self.saved_state()
+        saved = self.saved_state(run_key)
         if saved is not None:
             learner.load_state_bytes(saved)
         return learner
 
-    def saved_state(self) -> bytes | None:
-        if STATE_KEY in self.context.state.config_records:
-            return bytes(self.context.state.config_records[STATE_KEY]["learner"])
-        path = self.state_path()
+    def saved_state(self, run_key: str) -> bytes | None:
+        """This run's learner state: Flower's Context.state, else the state-dir file of this run (a restarted
+        SuperNode, or a resumed run). Another run's state is never picked up."""
+        record = self.context.state.config_records.get(STATE_KEY)
+        if record is not None and record.get("run-key") == run_key:
+            return bytes(record["learner"])
+        path = self.state_path(run_key)
         if path is not None and path.is_file():
             log.info("%s: resuming FEDORA state from %s", self.name, path)
             return path.read_bytes()
         return None
 
-    def save_learner(self, learner: LocalLearner) -> None:
+    def save_learner(self, learner: LocalLearner, run_key: str) -> None:
         payload = learner.state_bytes()
-        self.context.state.config_records[STATE_KEY] = ConfigRecord({"learner": payload})
-        path = self.state_path()
+        self.context.state.config_records[STATE_KEY] = ConfigRecord({"learner": payload, "run-key": run_key})
+        path = self.state_path(run_key)
         if path is not None:
             write_with(path, lambda stream: stream.write(payload))
 
-    def state_path(self) -> Path | None:
+    def state_path(self, run_key: str) -> Path | None:
         state_dir = self.node_config.get("state-dir")
-        return Path(str(state_dir)).expanduser() / f"{self.name}.pt" if state_dir else None
+        return Path(str(state_dir)).expanduser() / run_key / f"{self.name}.pt" if state_dir else None
 
 
 def client_fn(context: Context):

@@ -36,6 +36,10 @@ def server_fn(context: Context) -> ServerAppComponents:
     run_dir = Path(str(context.run_config["run-dir"])) if context.run_config.get("run-dir") else new_run_dir(config)
     write_resolved_config(run_dir, config)
     server = FederatedServer.start(config, run_dir)
+    if server.completed_rounds:
+        log(INFO, "resuming %s after round %d of %d", run_dir, server.completed_rounds, config.rounds)
+    if server.remaining_rounds == 0 and not (run_dir / "summary.json").is_file():
+        log(INFO, "%s", server.finish(server.completed_rounds))  # the last round was checkpointed, not summarised
     log(INFO, "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds", run_dir, config.task,
         config.algorithm, config.num_clients, config.clients_per_round, config.rounds)
     return ServerAppComponents(

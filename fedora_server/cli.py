@@ -18,14 +18,26 @@ import sys
 import time
 from pathlib import Path
 
+from common.algorithm.device import DeviceError
 from common.data.formats import datasets_root
 from common.data.inspect import inspect_source
 from common.data.transitions import DatasetError
 from common.runs.baselines import run_offline_baseline
 from common.runs.benchmark import benchmark_local_update
 from common.runs.compare import plot_compared_runs
-from common.runs.config import ConfigError, ExperimentConfig, data_dir, load_config
-from common.runs.datasets import ensure_partition, reference_returns
+from common.runs.config import (
+    ConfigError,
+    ExperimentConfig,
+    data_dir,
+    load_config,
+    to_dict,
+)
+from common.runs.datasets import (
+    check_partition,
+    check_runnable,
+    ensure_partition,
+    reference_returns,
+)
 from common.runs.recorder import write_resolved_config
 from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
@@ -35,6 +47,16 @@ from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS
 from fedora_server.launch import run_federation
 
 FEDERATION_TIMEOUT_S = 6 * 3600
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,15 +76,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
 
     bench = commands.add_parser("bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets)")
-    bench.add_argument("--steps", type=int, default=2000)
+    bench.add_argument("--steps", type=positive_int, default=2000, help="local steps timed")
     bench.add_argument("--device", default="cpu")
-    bench.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
-    bench.add_argument("--obs-dim", type=int, default=11)
-    bench.add_argument("--action-dim", type=int, default=3)
+    bench.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's choice)")
+    bench.add_argument("--obs-dim", type=positive_int, default=11, help="observation width (Hopper: 11)")
+    bench.add_argument("--action-dim", type=positive_int, default=3, help="action width (Hopper: 3)")
 
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task)
-    behaviours.add_argument("--episodes", type=int, default=100)
+    behaviours.add_argument("--episodes", type=positive_int, default=100, help="episodes per behaviour")
 
     trajectories = commands.add_parser(
         "trajectories", help="TurtleBot: one trajectory plot of the behaviours and several runs' final policies")
@@ -80,32 +102,53 @@ def run_command(args: argparse.Namespace) -> int:
         run_dir = args.resume.resolve()
         config_file = run_dir / "config.yaml"
         config = load_config(config_file)
+        check_resume_matches(config, config_file, args)
+        check_runnable(config)
         if (run_dir / "summary.json").is_file():
             print(f"{run_dir} already finished all {config.rounds} rounds")
-            print_summary(config, run_dir)
-            return 0
+            return print_summary(config, run_dir)
     else:
-        config = load_config(args.config, args.overrides)
-        config = dataclasses.replace(config, data_dir=str(data_dir(config)))  # recorded as resolved
+        config = resolved_data_dir(load_config(args.config, args.overrides))
+        check_runnable(config)  # before a run directory exists
         run_dir = new_run_dir(config)
         config_file = write_resolved_config(run_dir, config)
     print(f"run directory: {run_dir}", flush=True)
     partition = ensure_partition(config)
+    check_partition(config, partition)
     reference_returns(config)
-    if config.federated:
-        status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout)
-        if status != 0 or not (run_dir / "summary.json").is_file():
-            print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
-                  file=sys.stderr)
-            return status or 1
-    else:
+    if not config.federated:
         run_offline_baseline(config, run_dir, partition)
-    print_summary(config, run_dir)
-    return 0
+        return print_summary(config, run_dir)
+    status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout)
+    if not (run_dir / "summary.json").is_file():
+        print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
+              file=sys.stderr)
+        return status or 1
+    return print_summary(config, run_dir)
 
 
-def print_summary(config: ExperimentConfig, run_dir: Path) -> None:
+def resolved_data_dir(config: ExperimentConfig) -> ExperimentConfig:
+    return dataclasses.replace(config, data_dir=str(data_dir(config)))  # recorded as resolved
+
+
+def check_resume_matches(config: ExperimentConfig, config_file: Path, args: argparse.Namespace) -> None:
+    """A resumed run continues with its own config; a CONFIG or --set given with --resume must say the same."""
+    if args.config is None and not args.overrides:
+        return
+    given = resolved_data_dir(load_config(args.config or config_file, args.overrides))
+    differing = [key for key, value in to_dict(given).items() if to_dict(config)[key] != value]
+    if differing:
+        raise ConfigError(f"{config_file}: --resume continues with the run's own config, which differs from the one "
+                          f"given in field(s) {', '.join(differing)}; drop CONFIG and --set, or start a new run")
+
+
+def print_summary(config: ExperimentConfig, run_dir: Path) -> int:
+    """Print the run's summary; 1 when the run failed."""
     summary = json.loads((run_dir / "summary.json").read_text())
+    if summary.get("status") == "failed":
+        print(f"fedora: the run failed after {summary['rounds']} rounds: {summary['reason']}", file=sys.stderr)
+        print(f"run directory: {run_dir}")
+        return 1
     print(f"\n{config.algorithm} on {config.task}: {summary['rounds']} rounds in {summary['wall_time_s']:.0f} s")
     policy = "federated policy" if config.federated else "policy"
     print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
@@ -113,7 +156,10 @@ def print_summary(config: ExperimentConfig, run_dir: Path) -> None:
           f"{summary['final_normalized_score']:.1f}")
     if get_task(config.task).reports_success:
         print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
+    if summary.get("clients_never_used"):
+        print(f"clients that never took part: {', '.join(summary['clients_never_used'])}")
     print(f"run directory: {run_dir}")
+    return 0
 
 
 def bench_command(args: argparse.Namespace) -> int:
@@ -275,7 +321,11 @@ def handle_build(args) -> int:
     else:
         if args.out is None:
             raise DatasetError("--out: a partition directory is needed with --spec")
-        sizes = [int(s) for s in args.size.split(",")]
+        try:
+            sizes = [int(s) for s in args.size.split(",")]
+        except ValueError:
+            raise DatasetError(f"--size {args.size!r}: expected a number of transitions per client, or a "
+                               "comma-separated list of them") from None
         out = mujoco_levels.build_partition(
             args.env_id,
             args.spec,
@@ -298,8 +348,10 @@ def handle_inspect(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # SIGTERM unwinds like Ctrl-C, so the launcher's cleanup stops every process it started.
+    # SIGTERM and SIGHUP (the terminal closed) unwind like Ctrl-C, so the launcher's cleanup stops every process
+    # it started; after a SIGKILL its reaper does (fedora_server/reaper.py).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    signal.signal(signal.SIGHUP, lambda *_: sys.exit(129))
     args = build_parser().parse_args(argv)
     handlers = {"run": run_command, "bench": bench_command, "behaviours": behaviours_command,
                 "trajectories": trajectories_command}
@@ -307,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in handlers:
             return handlers[args.command](args)
         return args.handler(args)
-    except (ConfigError, DatasetError, TaskError) as error:
+    except (ConfigError, DatasetError, TaskError, DeviceError) as error:
         print(f"fedora: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

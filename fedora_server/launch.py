@@ -80,6 +80,7 @@ class ProcessGroup:
     # Set in the environment of everything this launch starts; finds processes that left the tree
     # (Ray daemonises some of its own) so they are stopped too.
     env_marker: str | None = None
+    reaper: subprocess.Popen | None = None
 
     def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
         log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")
@@ -116,24 +117,22 @@ class ProcessGroup:
         for process in reversed(self.processes):
             self.stop(process)
         self.stop_marked()
+        if self.reaper is not None:
+            self.reaper.kill()
+            self.reaper.wait()
 
     def stop_marked(self) -> None:
         """SIGTERM, then SIGKILL, every process still carrying this launch's environment marker."""
-        if self.env_marker is None:
-            return
-        marker = self.env_marker.encode() + b"\0"
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            deadline = time.monotonic() + STOP_GRACE_S
-            while time.monotonic() < deadline:
-                left = marked_processes(marker)
-                if not left:
-                    return
-                for pid in left:
-                    try:
-                        os.kill(pid, sig)
-                    except ProcessLookupError:
-                        pass
-                time.sleep(0.2)
+        if self.env_marker is not None:
+            stop_marked(self.env_marker.encode() + b"\0")
+
+    def start_reaper(self) -> subprocess.Popen:
+        """The watchdog that stops this launch's processes should this process die without cleaning up."""
+        assert self.env_marker is not None
+        reaper = subprocess.Popen([sys.executable, "-m", "fedora_server.reaper", str(os.getpid()), self.env_marker],
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True)
+        self.reaper = reaper
+        return reaper
 
     def record_peak_memory(self) -> None:
         """Peak resident memory (VmHWM) of every live process of this launch, to ``memory.json``."""
@@ -150,6 +149,22 @@ class ProcessGroup:
                     program = " ".join(part.decode(errors="replace") for part in command[:3] if part)
                     peaks.append({"pid": pid, "program": program, "peak_rss_mb": int(fields["VmHWM"].split()[0]) / 1024})
         write_json(self.log_dir / "memory.json", peaks)
+
+
+def stop_marked(marker: bytes) -> None:
+    """SIGTERM, then SIGKILL, every live process (other than this one) whose environment holds ``marker``."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline:
+            left = marked_processes(marker)
+            if not left:
+                return
+            for pid in left:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            time.sleep(0.2)
 
 
 def marked_processes(marker: bytes) -> list[int]:
@@ -295,6 +310,7 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
     log_dir = run_dir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(log_dir, env_marker=f"FLWR_HOME={flwr_home}")
+    group.start_reaper()
     try:
         with superlink(group, flwr_home, simulation=not processes) as (federation, _):
             if processes:

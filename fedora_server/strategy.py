@@ -8,12 +8,16 @@ reports, and hand them to the server's round, which weights, averages, evaluates
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from logging import INFO, WARNING
 
+import numpy as np
 from flwr.common import (
     FitIns,
     FitRes,
+    GetPropertiesIns,
     Parameters,
     Scalar,
     ndarrays_to_parameters,
@@ -27,6 +31,7 @@ from flwr.server.strategy import Strategy
 from common.algorithm.report import ClientReport, ReportError
 from common.runs.config import to_json
 from common.runs.server import FederatedServer
+from common.seeds import sampling_seed
 
 FIRST_ROUND_WAIT_S = 120  # how long round 1 waits for every client to connect before starting with fewer
 
@@ -43,10 +48,12 @@ class FedoraStrategy(Strategy):
             "action-dim": server.spec.action_dim,
             "actor-fingerprint": server.fingerprints[0],
             "critic-fingerprint": server.fingerprints[1],
+            "run-key": server.run_key,
         }
         self.round_started = time.monotonic()
         self.sampled: list[str] = []  # node ids asked to fit this round
-        self.names: dict[str, str] = {}  # node id -> client name, learnt from replies, to name lost clients
+        self.names: dict[str, str] = {}  # node id -> the client name recorded for it
+        self.owners: dict[str, str] = {}  # client name -> the node id that first claimed it
 
     def absolute_round(self, server_round: int) -> int:
         return self.start_round + server_round
@@ -67,10 +74,52 @@ class FedoraStrategy(Strategy):
         if wanted < self.config.clients_per_round:
             log(WARNING, "round %d: only %d of %d clients available", self.absolute_round(server_round), available,
                 self.config.clients_per_round)
-        clients = client_manager.sample(num_clients=wanted, min_num_clients=min(wanted, self.config.min_fit_clients))
+        clients = self.sample(client_manager, wanted, self.absolute_round(server_round))
         fit_ins = FitIns(parameters, {**self.fit_config, "server-round": self.absolute_round(server_round)})
         self.sampled = [client.cid for client in clients]
         return [(client, fit_ins) for client in clients]
+
+    def sample(self, client_manager: ClientManager, wanted: int, round_number: int) -> list[ClientProxy]:
+        """|N_t| clients drawn by a generator seeded with the experiment seed and the round, from the
+        available clients ordered by name, so that a seed gives the same clients every time it runs."""
+        available = client_manager.all()
+        if wanted >= len(available):
+            return list(available.values())
+        self.learn_names([proxy for cid, proxy in available.items() if cid not in self.names], round_number)
+        ordered = sorted(available.values(), key=lambda proxy: (self.names.get(proxy.cid, "~"), proxy.cid))
+        picks = np.random.default_rng([sampling_seed(self.config.seed), round_number]).choice(
+            len(ordered), size=wanted, replace=False)
+        return [ordered[index] for index in sorted(picks)]
+
+    def learn_names(self, proxies: list[ClientProxy], round_number: int) -> None:
+        """Ask new nodes their client name (Flower's node ids are random per run, names are not)."""
+        def ask(proxy: ClientProxy) -> tuple[ClientProxy, object]:
+            try:
+                reply = proxy.get_properties(GetPropertiesIns({}), timeout=self.config.round_timeout_s,
+                                             group_id=round_number)
+            except Exception as error:  # a node that cannot answer is ordered by its id instead
+                return proxy, error
+            return proxy, reply.properties.get("client-name")
+
+        with ThreadPoolExecutor(max_workers=max(1, len(proxies))) as pool:
+            for proxy, name in pool.map(ask, proxies):
+                if isinstance(name, str) and name:
+                    self.record_name(proxy.cid, name)
+
+    def record_name(self, cid: str, claimed: str) -> str:
+        """The name recorded for node ``cid``: the one it claims, unless another node claimed it first (then
+        ``node-<id>``, so two nodes never share one metrics column)."""
+        if cid in self.names:
+            return self.names[cid]
+        owner = self.owners.setdefault(claimed, cid) if claimed else None
+        if owner == cid:
+            self.names[cid] = claimed
+        else:
+            self.names[cid] = f"node-{cid}"
+            if claimed:
+                log(WARNING, "node %s claims the client name %r of node %s: recorded as %s", cid, claimed, owner,
+                    self.names[cid])
+        return self.names[cid]
 
     def aggregate_fit(self, server_round: int, results: list[tuple[ClientProxy, FitRes]],
                       failures: list) -> tuple[Parameters | None, dict[str, Scalar]]:
@@ -80,8 +129,7 @@ class FedoraStrategy(Strategy):
             if report is None:
                 unreadable.append(self.names.get(proxy.cid, f"node-{proxy.cid}"))
             else:
-                self.names[proxy.cid] = report.name
-                reports.append(report)
+                reports.append(dataclasses.replace(report, name=self.record_name(proxy.cid, report.name)))
         answered = {proxy.cid for proxy, _ in results}
         lost = [self.names.get(cid, f"node-{cid}") for cid in self.sampled if cid not in answered]
         round_number = self.absolute_round(server_round)

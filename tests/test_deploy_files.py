@@ -18,11 +18,11 @@ import re
 import shutil
 import subprocess
 import sys
+import tomllib
 from functools import cache
 from pathlib import Path
 
 import pytest
-import tomllib
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DOCKER = REPO_ROOT / "docker"
@@ -294,6 +294,29 @@ def test_start_supernode_passes_tls_key_and_node_config(certs, tmp_path):
     assert "--insecure" not in arguments
     assert option["--node-config"] == (f"dataset-path='{tmp_path / 'client_000.npz'}' client-name='client-000' "
                                        f"state-dir='{tmp_path / 'state'}'")
+
+
+def test_start_supernode_keeps_the_clientapp_runtime_on_loopback_and_authenticated(certs, tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    record = stub(bin_dir, "flower-supernode")
+    (tmp_path / "client_000.npz").write_bytes(b"")
+    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    command = ["bash", str(DEPLOY / "start-supernode.sh"), "--superlink", "superlink.example:9091", "--ca-cert",
+               str(certs / "ca.crt"), "--key", str(certs / "supernodes" / "client-000.key"), "--dataset",
+               "client_000.npz", "--state-dir", "state"]
+    for isolation in ("subprocess", "process"):
+        subprocess.run([*command, "--isolation", isolation], cwd=tmp_path, env=env, check=True, capture_output=True,
+                       timeout=30)
+        arguments = record.read_text().splitlines()
+        option = {a: b for a, b in zip(arguments[1:], arguments[2:]) if a.startswith("--")}
+        assert option["--host"] == "127.0.0.1", isolation
+        if isolation == "process":
+            secret = tmp_path / "state" / "superexec.secret"
+            assert option["--superexec-auth-secret-file"] == str(secret)
+            assert secret.stat().st_mode & 0o777 == 0o600 and len(secret.read_text()) == 64
+        else:
+            assert "--superexec-auth-secret-file" not in option
 
 
 def test_submit_run_writes_a_tls_connection_and_the_run_config(certs, tmp_path):

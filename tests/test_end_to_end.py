@@ -67,9 +67,20 @@ def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
     process, run_dir = run_fedora(tmp_path, "--processes")
     check_run_dir(run_dir, rounds=2)
     assert len(list((run_dir / "logs").glob("supernode-*.log"))) == 2
-    state_files = sorted(p.name for p in (run_dir / "client-state").glob("*.pt"))
+    state_files = sorted(p.name for p in (run_dir / "client-state").glob("*/*.pt"))  # <state-dir>/<run key>/
     assert state_files == ["client-000.pt", "client-001.pt"]
     no_flower_process_left(run_dir)
+
+
+def test_a_seed_samples_the_same_clients_every_time(tmp_path):
+    partial = ["--set", "client_mix={expert: 3, random: 3}", "--set", "clients_per_round=3", "--set", "rounds=3"]
+    runs = [run_fedora(tmp_path / name, *partial)[1] for name in ("first", "second")]
+    tables = []
+    for run_dir in runs:
+        rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+        tables.append([{k: v for k, v in row.items() if k not in ("round_wall_s", "elapsed_s")} for row in rows])
+    assert all(int(row["clients_used"]) == 3 for row in tables[0])
+    assert tables[0] == tables[1]
 
 
 @pytest.mark.parametrize("algorithm", ["centralized", "individual"])

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from common.runs.config import load_config
@@ -21,6 +22,7 @@ from fedora_server.launch import (
     descendants,
     flower_env,
     flwr_run_command,
+    marked_processes,
     node_config_for,
     start_supernode,
     superlink,
@@ -73,7 +75,8 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
             group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
             killed_after = len(metrics(run_dir))
             wait_until(lambda: len(metrics(run_dir)) >= killed_after + 1, DEADLINE_S, "a round without client-002")
-            rounds_before_restart = torch.load(state_dir / "client-002.pt", weights_only=True)["rounds_done"]
+            run_key = json.loads((run_dir / "run.json").read_text())["run_key"]
+            rounds_before_restart = torch.load(state_dir / run_key / "client-002.pt", weights_only=True)["rounds_done"]
             start_supernode(group, federation, 2, node_config_for(config, partition, 2, state_dir))
             wait_until(lambda: (run_dir / "summary.json").is_file(), DEADLINE_S, "the end of the run")
             assert runner.wait(timeout=60) == 0
@@ -86,7 +89,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     assert all(int(r["clients_used"]) == 2 for r in lost_rounds)
     rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1:] if r.get("local_decay/client-002")]
     assert rejoined, "client-002 must take part again after its restart"
-    final_state = torch.load(state_dir / "client-002.pt", weights_only=True)
+    final_state = torch.load(state_dir / run_key / "client-002.pt", weights_only=True)
     # It resumed from its own disk: its round counter continued instead of starting over.
     assert final_state["rounds_done"] == rounds_before_restart + len(rejoined)
     assert final_state["rounds_done"] > len(rejoined)
@@ -124,3 +127,25 @@ def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tm
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["rounds"] == 5
     print(f"resume took {time.monotonic() - started:.1f} s for {5 - completed} rounds")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGKILL], ids=["SIGHUP", "SIGKILL"])
+def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
+    config = tiny_config(tmp_path, rounds=200, clients=2)
+    ensure_partition(config, progress=lambda _: None)
+    yaml_path = write_resolved_config(tmp_path, config)
+    fedora = subprocess.Popen([sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path)], cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
+        run_dir = next((tmp_path / "runs").glob("*"))
+        wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+        marker = f"FLWR_HOME={run_dir / '.flwr'}".encode() + b"\0"
+        assert len(marked_processes(marker)) >= 3  # SuperLink, flwr run, the simulation and Ray's
+        os.kill(fedora.pid, sig)
+        fedora.wait(timeout=60)
+        wait_until(lambda: not marked_processes(marker), 60, "every process of the run to stop")
+    finally:
+        if fedora.poll() is None:
+            fedora.kill()
+            fedora.wait()

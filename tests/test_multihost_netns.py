@@ -170,7 +170,7 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
                     "--config", str(config_file), "--run-dir", str(run_dir))
     wait_for_run(run_dir, submit, failure)
     for index, host in enumerate(["node0", "node1"]):  # each ClientApp kept its state on its own host
-        assert (tmp_path / host / "state" / f"{CLIENTS[index]}.pt").is_file(), failure(f"no client state on {host}")
+        assert list((tmp_path / host / "state").glob(f"*/{CLIENTS[index]}.pt")), failure(f"no client state on {host}")
 
 
 def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
@@ -245,4 +245,4 @@ def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
                              host_env(tmp_path / "operator"), cwd=tmp_path)
     wait_for_run(volumes / "runs" / "compose-run", submit, failure)
     for client in CLIENTS:
-        assert (volumes / client / "state" / f"{client}.pt").is_file(), failure(f"no state in {client}'s volume")
+        assert list((volumes / client / "state").glob(f"*/{client}.pt")), failure(f"no state in {client}'s volume")

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import common.tasks.turtlebot.env as tb
-from common.tasks.turtlebot.plot import plot_trajectories, rollout_path
 from common.tasks.turtlebot.behaviours import (
     BEHAVIOUR_LEVELS,
     behaviour_stats,
@@ -33,6 +32,7 @@ from common.tasks.turtlebot.env import (
     navigation_reward,
     wrap_angle,
 )
+from common.tasks.turtlebot.plot import plot_trajectories, rollout_path
 
 # ------------------------------------------------------------------------------------------ kinematics
 

@@ -11,21 +11,29 @@ from collections.abc import Sequence
 import numpy as np
 
 
-def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[int], temperature: float,
-                   weighting: str = "fedora") -> np.ndarray:
-    """Weights over the clients of one round; ``weighting`` picks FEDORA's rule or a FedAvg baseline."""
+def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[float], temperature: float,
+                   weighting: str = "fedora", guard_band: float | None = None) -> np.ndarray:
+    """Weights over the clients of one round; ``weighting`` picks FEDORA's rule or a FedAvg baseline.
+
+    ``guard_band`` (nats) bounds what a client's self-reported J_i can buy: beta J_i is clipped to the
+    round's median ± band, so that no client's weight exceeds e^(2 band) times another's of the same size,
+    whatever the scale of J.
+    """
     sizes = np.asarray(dataset_sizes, dtype=np.float64)
     if len(sizes) == 0:
         raise ValueError("no clients to weight")
-    if np.any(sizes <= 0):
-        raise ValueError(f"dataset sizes must be positive, got {sizes.tolist()}")
+    if not np.all(np.isfinite(sizes)) or np.any(sizes <= 0):
+        raise ValueError(f"dataset sizes must be positive and finite, got {sizes.tolist()}")
     if weighting == "uniform":
         return np.full(len(sizes), 1.0 / len(sizes))
     if weighting == "dataset-size":
         return sizes / sizes.sum()
     if weighting != "fedora":
         raise ValueError(f"unknown weighting {weighting!r}; expected fedora, dataset-size or uniform")
-    logits = temperature * np.asarray(policy_values, dtype=np.float64) + np.log(sizes)
+    scores = temperature * np.asarray(policy_values, dtype=np.float64)
+    if guard_band is not None:
+        scores = clip_to_median_band(scores, guard_band)
+    logits = scores + np.log(sizes)
     logits -= logits.max()  # log-sum-exp shift: the largest term becomes exp(0)
     unnormalised = np.exp(logits)
     return unnormalised / unnormalised.sum()
@@ -47,33 +55,42 @@ def weight_entropy(weights: np.ndarray) -> float:
     return float(-(positive * np.log(positive)).sum())
 
 
-def clip_to_robust_band(policy_values: Sequence[float], band: float) -> np.ndarray:
-    """J_i clipped to median ± band · MAD of the round: one client's claim cannot move far from the crowd.
+def clip_to_median_band(values: Sequence[float], band: float) -> np.ndarray:
+    """``values`` clipped to the median ± ``band``: one client's claim cannot move far from the crowd's."""
+    values = np.asarray(values, dtype=np.float64)
+    median = float(np.median(values))
+    return np.clip(values, median - band, median + band)
 
-    MAD is the median absolute deviation, scaled by 1.4826 so it estimates a standard deviation.
-    """
-    values = np.asarray(policy_values, dtype=np.float64)
-    median = np.median(values)
-    spread = 1.4826 * np.median(np.abs(values - median))
-    return np.clip(values, median - band * spread, median + band * spread)
+
+def clip_sizes(dataset_sizes: Sequence[float], ratio: float) -> np.ndarray:
+    """|D_i| clipped to ``ratio`` times the lower median of the round's sizes: a client claiming 1e12
+    transitions counts as ``ratio`` typical clients at most (with two clients, the smaller one is the median)."""
+    sizes = np.asarray(dataset_sizes, dtype=np.float64)
+    lower_median = float(np.sort(sizes)[(len(sizes) - 1) // 2])
+    return np.minimum(sizes, ratio * lower_median)
 
 
 def cap_weights(weights: np.ndarray, cap: float) -> np.ndarray:
-    """No client above ``cap``: the excess goes to the others in proportion to their weights (water-filling)."""
+    """No client above ``cap``: the excess goes to the others in proportion to their weights (water-filling),
+    or evenly when theirs are all zero (they underflowed). The result always sums to 1; with fewer than
+    1 / cap clients no split meets the cap and the most even one is returned."""
     weights = np.asarray(weights, dtype=np.float64)
+    count = len(weights)
     if cap >= 1.0:
         return weights
-    if cap * len(weights) < 1.0:  # infeasible: the most even split there is
-        return np.full(len(weights), 1.0 / len(weights))
-    capped = np.zeros(len(weights), dtype=bool)
-    for _ in range(len(weights)):
+    if cap * count < 1.0:
+        return np.full(count, 1.0 / count)
+    capped = np.zeros(count, dtype=bool)
+    scaled = weights
+    for _ in range(count):
         free_mass = 1.0 - cap * capped.sum()
-        free = weights * ~capped
-        if free.sum() <= 0:
-            break
-        scaled = np.where(capped, cap, free * free_mass / free.sum())
-        over = (scaled > cap + 1e-12) & ~capped
+        free = np.where(capped, 0.0, weights)
+        if free.sum() > 0:
+            scaled = np.where(capped, cap, free * free_mass / free.sum())
+        else:
+            scaled = np.where(capped, cap, free_mass / max(int((~capped).sum()), 1))
+        over = (scaled > cap) & ~capped
         if not over.any():
-            return scaled
+            break
         capped |= over
-    return np.where(capped, cap, weights)
+    return scaled / scaled.sum()  # exact to rounding: sum_capped cap + free_mass = 1

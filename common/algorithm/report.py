@@ -76,8 +76,9 @@ class ClientReport:
         if len(parameters) != 2:
             raise ReportError(f"parameters: expected 2 vectors (actor, critic), got {len(parameters)}")
         values = {name: _number(metrics, name) for name in METRIC_FIELDS}
+        name = metrics.get("client-name")
         return cls(
-            name=_text(metrics, "client-name"),
+            name=name if isinstance(name, str) else "",  # a missing name is the receiver's to give
             dataset_size=int(num_examples),
             update=LocalUpdate(parameters[0], parameters[1], LocalMetrics(**values)),  # type: ignore[arg-type]
             actor_fingerprint=_text(metrics, "actor-fingerprint"),

@@ -205,6 +205,10 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
             }
     except OSError as error:
         raise DatasetError(f"{path}: not a readable HDF5 file ({error})") from None
+    for field, value in arrays.items():
+        if np.ndim(value) == 0 or len(value) == 0:
+            raise DatasetError(f"{path}: field '{field}' is {'a scalar' if np.ndim(value) == 0 else 'empty'}; "
+                               "expected one row per transition")
     if "next_observations" in arrays:
         return validate(arrays, str(path))
     for field in ("observations", "actions", "rewards", "terminals", "timeouts"):

@@ -157,3 +157,9 @@ def client_levels(partition_dir: str | Path) -> dict[str, str]:
     """Each client's level by :func:`client_name`, for reporting."""
     return {client_name(int(entry["index"])): str(entry["level"])
             for entry in read_partition_manifest(partition_dir)["clients"]}
+
+
+def client_sizes(partition_dir: str | Path) -> dict[str, int]:
+    """Each client's |D_i| by :func:`client_name`, where the manifest records it."""
+    return {client_name(int(entry["index"])): int(entry["transitions"])
+            for entry in read_partition_manifest(partition_dir)["clients"] if "transitions" in entry}

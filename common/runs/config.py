@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
+import re
 import types
 import typing
 from dataclasses import dataclass, field, fields
@@ -23,6 +25,8 @@ import yaml
 
 from common.algorithm.learner import LocalObjective, local_steps_per_round
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+MAX_HIDDEN_PARAMETERS = 50_000_000  # 200 MB a copy; a client holds about ten copies (targets, Adam, pi_fed, ...)
 PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: configs/<name>.yaml
 
 ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl", "centralized", "individual")
@@ -82,10 +86,11 @@ class ExperimentConfig:
     personal_actor_layers: int | None = None  # last k actor layers stay client-specific, not federated (HDAFL)
     fedprox_mu: float = 1.0  # proximal weight of the fed-ac-prox baseline
 
-    # --- trust guard (off by default: plain FEDORA trusts each client's self-reported J_i) ---
-    value_guard: bool = False  # clip each J_i to median ± value_guard_band · MAD of the round
-    value_guard_band: float = 3.0
-    max_client_weight: float = 1.0  # cap on any single w_i; 1.0 = no cap
+    # --- trust guard (off by default: plain FEDORA trusts each client's self-reported J_i and |D_i|) ---
+    value_guard: bool = False  # bound what self-reported values buy: beta J_i and |D_i| clipped as below
+    value_guard_band: float = 3.0  # nats: beta J_i clipped to the round's median ± this
+    dataset_size_ratio: float = 10.0  # |D_i| clipped to this times the round's lower-median |D|
+    max_client_weight: float = 1.0  # cap on any single w_i; 1.0 = no cap; needs clients_per_round >= 1 / cap
 
     # --- evaluation (reporting only: nothing trains from the environment) ---
     eval_every: int = 5  # evaluate the federated policy every k rounds
@@ -154,7 +159,9 @@ def _coerce(name: str, value: Any, source: str) -> Any:
             if isinstance(value, bool):
                 raise TypeError
             converted = target(value)
-            if target is int and float(value) != converted:
+            if target is int and (float(value) != converted or abs(converted) >= 2**31):
+                raise TypeError
+            if target is float and not math.isfinite(converted):
                 raise TypeError
             return converted
         if target is str:
@@ -162,16 +169,23 @@ def _coerce(name: str, value: Any, source: str) -> Any:
         if typing.get_origin(target) is tuple:
             if isinstance(value, str):
                 value = [int(part) for part in value.replace("x", ",").split(",") if part.strip()]
-            return tuple(int(v) for v in value)
+            return tuple(_coerce_int(v) for v in value)
         if typing.get_origin(target) is dict:
             if isinstance(value, str):
                 value = yaml.safe_load(value)
             if not isinstance(value, dict):
                 raise TypeError
-            return {str(k): int(v) for k, v in value.items()}
-    except (TypeError, ValueError):
-        raise ConfigError(f"{source}: field '{name}' = {value!r} is not a valid {declared}") from None
+            return {str(k): _coerce_int(v) for k, v in value.items()}
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError(f"{source}: field '{name}' = {value!r} is not a valid {declared} (finite, and integers "
+                          "below 2**31)") from None
     raise ConfigError(f"{source}: field '{name}' has an unsupported type {declared}")
+
+
+def _coerce_int(value: Any) -> int:
+    if isinstance(value, bool) or float(value) != int(value) or abs(int(value)) >= 2**31:
+        raise TypeError
+    return int(value)
 
 
 def _check_known(keys: typing.Iterable[str], source: str) -> None:
@@ -243,6 +257,10 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
             raise ConfigError(f"{source}: field '{name}' = {getattr(config, name)!r}; expected {expected}")
 
     require(config.weighting in WEIGHTINGS, "weighting", f"one of {', '.join(WEIGHTINGS)}")
+    # task and level names become directory names: plain names only, never a path
+    require(NAME_PATTERN.fullmatch(config.task) is not None, "task", "a task name (letters, digits, '-', '_')")
+    require(all(NAME_PATTERN.fullmatch(level) for level in config.client_mix), "client_mix",
+            "level names made of letters, digits, '-' and '_'")
     require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
     require(bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
             "client_mix", "a mapping of level: client count with at least one client")
@@ -259,9 +277,16 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(0.0 <= config.discount < 1.0, "discount", "in [0, 1)")
     require(0.0 < config.tau <= 1.0, "tau", "in (0, 1]")
     require(len(config.hidden_sizes) >= 1 and min(config.hidden_sizes) >= 1, "hidden_sizes", "positive layer widths")
+    widths = list(config.hidden_sizes)
+    require(sum(a * b for a, b in zip(widths[:-1], widths[1:])) * 3 <= MAX_HIDDEN_PARAMETERS, "hidden_sizes",
+            f"layers whose actor and twin critic hold at most {MAX_HIDDEN_PARAMETERS:.0e} hidden weights")
     require(config.round_timeout_s > 0, "round_timeout_s", "> 0")
     require(0.0 < config.max_client_weight <= 1.0, "max_client_weight", "in (0, 1]")
+    require(config.max_client_weight * config.clients_per_round >= 1.0, "max_client_weight",
+            f"at least 1 / clients_per_round = {1 / config.clients_per_round:.3g} (no split of the weights "
+            f"over {config.clients_per_round} clients meets a lower cap)")
     require(config.value_guard_band >= 0, "value_guard_band", ">= 0")
+    require(config.dataset_size_ratio >= 1, "dataset_size_ratio", ">= 1")
     for name in ("actor_lr", "critic_lr"):
         require(getattr(config, name) > 0, name, "> 0")
     for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",

@@ -5,9 +5,26 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from common.data.partitions import is_partition
+from common.algorithm.device import training_device
+from common.data.partitions import client_dataset_path, is_partition
+from common.data.transitions import check_matches_model, load_npz
 from common.runs.config import ConfigError, ExperimentConfig, data_dir, partition_dir
 from common.tasks import get_task
+
+
+def check_runnable(config: ExperimentConfig) -> None:
+    """What can be checked before a run directory exists: the task and its levels, and the device here."""
+    get_task(config.task).check_levels(config.client_mix)
+    training_device(config.device)
+
+
+def check_partition(config: ExperimentConfig, partition: Path) -> None:
+    """Every client's file of the partition is a readable dataset that fits the task's model, before any
+    process starts: a client that cannot train is one line now, not a failure in every round."""
+    spec = get_task(config.task).model_spec(config.hidden_sizes)
+    for index in range(config.num_clients):
+        path = client_dataset_path(partition, index)
+        check_matches_model(load_npz(path), spec.obs_dim, spec.action_dim, str(path))
 
 
 def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] = print) -> Path:

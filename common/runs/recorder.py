@@ -91,6 +91,10 @@ class RunRecorder:
         self._write_csv()
         return self.progress_line(row)
 
+    def participants(self) -> set[str]:
+        """Clients whose reply entered the average in at least one recorded round."""
+        return {key.split("/", 1)[1] for row in self.rows for key in row if key.startswith("actor_weight/")}
+
     def normalized(self, episode_return: float) -> float:
         return normalized_score(episode_return, self.references)
 
@@ -127,11 +131,8 @@ class RunRecorder:
     def finish(self, final_evaluation: EpisodeStats, final_round: int,
                extra: dict[str, Any] | None = None) -> dict[str, Any]:
         summary = {
-            "config_name": self.config.name,
-            "task": self.config.task,
-            "algorithm": self.config.algorithm,
-            "seed": self.config.seed,
-            "rounds": final_round,
+            **self._identity(final_round),
+            "status": "finished",
             "final_return": final_evaluation.mean_return,
             "final_return_std": final_evaluation.std_return,
             "final_normalized_score": self.normalized(final_evaluation.mean_return),
@@ -139,14 +140,24 @@ class RunRecorder:
             "final_collision_rate": final_evaluation.collision_rate,
             "final_eval_episodes": self.config.final_eval_episodes,
             "reference_returns": {"random": self.references[0], "expert": self.references[1]},
-            "wall_time_s": time.monotonic() - self.started,
-            "run_dir": str(self.run_dir),
             **(extra or {}),
         }
         self.plot()
         self.tensorboard.close()
         write_json(self.run_dir / "summary.json", summary)  # last: its presence means the run's outputs are complete
         return summary
+
+    def fail(self, reason: str, final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """A summary that says the run failed and why; no policy is exported."""
+        summary = {**self._identity(final_round), "status": "failed", "reason": reason, **(extra or {})}
+        self.tensorboard.close()
+        write_json(self.run_dir / "summary.json", summary)
+        return summary
+
+    def _identity(self, final_round: int) -> dict[str, Any]:
+        return {"config_name": self.config.name, "task": self.config.task, "algorithm": self.config.algorithm,
+                "seed": self.config.seed, "rounds": final_round, "wall_time_s": time.monotonic() - self.started,
+                "run_dir": str(self.run_dir)}
 
     def plot(self) -> None:
         evaluated = [r for r in self.rows if "server_return" in r]

@@ -8,20 +8,34 @@ due, record, checkpoint and, after the last round, export the policy and write t
 
 from __future__ import annotations
 
+import json
 import logging
+import secrets
 from pathlib import Path
 
 import numpy as np
 
-from common.algorithm.aggregation import cap_weights, client_weights, clip_to_robust_band, weighted_average
+from common.algorithm.aggregation import (
+    cap_weights,
+    client_weights,
+    clip_sizes,
+    weighted_average,
+)
 from common.algorithm.learner import ModelSpec, initial_vectors
 from common.algorithm.packing import check_vector, parameter_count, unpack_into
 from common.algorithm.report import ClientReport, non_finite_metrics
+from common.files import write_json
 from common.runs.config import ConfigError, ExperimentConfig
 from common.runs.datasets import reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
-from common.runs.recorder import AggregatedRound, RunRecorder, export_policy, load_checkpoint, save_checkpoint
-from common.runs.rundir import client_levels_by_name
+from common.runs.recorder import (
+    AggregatedRound,
+    RunRecorder,
+    export_policy,
+    load_checkpoint,
+    save_checkpoint,
+)
+from common.runs.rundir import client_levels_by_name, client_sizes_by_name
 from common.seeds import evaluation_seed
 from common.tasks import get_task
 from common.tasks.base import EpisodeStats, Task
@@ -29,12 +43,30 @@ from common.tasks.base import EpisodeStats, Task
 log = logging.getLogger("fedora.server")
 
 
+class RunFailed(RuntimeError):
+    """The federation cannot go on to a meaningful policy; the run's summary says why."""
+
+
+def run_key(run_dir: Path) -> str:
+    """A random id of the run, made once and kept in ``run.json``: clients scope their saved state by it, so a
+    new run starts clean and a resumed one continues."""
+    path = run_dir / "run.json"
+    if path.is_file():
+        return str(json.loads(path.read_text())["run_key"])
+    key = secrets.token_hex(16)
+    write_json(path, {"run_key": key})
+    return key
+
+
 class FederatedServer:
     """Holds pi_fed and Q_fed and applies FEDORA's (or a baseline's) aggregation rule."""
 
     def __init__(self, config: ExperimentConfig, task: Task, spec: ModelSpec, recorder: RunRecorder,
-                 actor_vector: np.ndarray, critic_vector: np.ndarray, completed_rounds: int = 0) -> None:
+                 actor_vector: np.ndarray, critic_vector: np.ndarray, completed_rounds: int = 0,
+                 known_sizes: dict[str, int] | None = None) -> None:
         self.config, self.task, self.spec, self.recorder = config, task, spec, recorder
+        self.known_sizes = known_sizes or {}  # |D_i| the server knows (a partition on its host), by client name
+        self.run_key = run_key(recorder.run_dir)
         self.actor_vector, self.critic_vector = actor_vector, critic_vector
         self.completed_rounds = completed_rounds  # rounds already done before a resume
         self.fingerprints = (spec.actor_fingerprint(), spec.critic_fingerprint())
@@ -54,10 +86,9 @@ class FederatedServer:
             completed, actor_vector, critic_vector, fingerprints = load_checkpoint(checkpoint)
             if fingerprints != (spec.actor_fingerprint(), spec.critic_fingerprint()):
                 raise ConfigError(f"{checkpoint}: checkpoint is for model layout {fingerprints}, not this config's")
-            log.info("resuming %s after round %d of %d", run_dir, completed, config.rounds)
         recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
                                resume_after=completed, reports_success=task.reports_success)
-        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed)
+        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, client_sizes_by_name(config))
 
     @property
     def remaining_rounds(self) -> int:
@@ -78,12 +109,15 @@ class FederatedServer:
             return f"metric(s) {', '.join(non_finite)} not finite"
         if report.dataset_size <= 0:
             return f"dataset size {report.dataset_size} is not positive"
+        known = self.known_sizes.get(report.name)
+        if known is not None and report.dataset_size != known:
+            return f"dataset size {report.dataset_size} differs from the {known} its partition records"
         return None
 
     def aggregate(self, reports: list[ClientReport], failures: list[str]) -> AggregatedRound:
         """w_i from J_i and |D_i|; pi_fed = sum w_i pi_i, Q_fed = sum w_i Q_i. Too few usable replies: keep the model."""
         usable, dropped = [], list(failures)
-        for report in reports:
+        for report in sorted(reports, key=lambda r: r.name):  # the same sums whatever order replies arrived in
             reason = self.rejection_reason(report)
             if reason is None:
                 usable.append(report)
@@ -94,24 +128,44 @@ class FederatedServer:
             log.warning("only %d usable replies (min_fit_clients=%d): keeping the previous federated model",
                         len(usable), self.config.min_fit_clients)
             return AggregatedRound([], np.zeros(0), np.zeros(0), dropped)
-        values = np.array([r.metrics.policy_value for r in usable])
-        if self.config.value_guard:
-            values = clip_to_robust_band(values, self.config.value_guard_band)
-        sizes = [r.dataset_size for r in usable]
-        actor_weights, critic_weights = (
-            cap_weights(client_weights(values, sizes, temperature, self.config.weighting), self.config.max_client_weight)
-            for temperature in (self.config.actor_temperature, self.config.critic_temperature))
-        self.actor_vector = weighted_average([r.update.actor_vector for r in usable], actor_weights)
-        if self.config.federate_critic:
-            self.critic_vector = weighted_average([r.update.critic_vector for r in usable], critic_weights)
+        actor_weights, critic_weights = (self.weights(usable, temperature) for temperature in
+                                         (self.config.actor_temperature, self.config.critic_temperature))
+        if not (np.all(np.isfinite(actor_weights)) and np.all(np.isfinite(critic_weights))):
+            raise RunFailed(f"the server's weights are not finite (actor {actor_weights.tolist()}, critic "
+                            f"{critic_weights.tolist()}); check actor_temperature and critic_temperature")
+        actor_vector = weighted_average([r.update.actor_vector for r in usable], actor_weights)
+        critic_vector = (weighted_average([r.update.critic_vector for r in usable], critic_weights)
+                         if self.config.federate_critic else self.critic_vector)
+        if not (np.all(np.isfinite(actor_vector)) and np.all(np.isfinite(critic_vector))):
+            raise RunFailed("the federated model is not finite after averaging finite replies")
+        self.actor_vector, self.critic_vector = actor_vector, critic_vector
         return AggregatedRound(usable, actor_weights, critic_weights, dropped)
+
+    def weights(self, reports: list[ClientReport], temperature: float) -> np.ndarray:
+        """w_i ∝ |D_i| exp(beta J_i) (or the baseline's rule), with the trust guard and the cap when configured."""
+        config = self.config
+        values = [r.metrics.policy_value for r in reports]
+        sizes = np.array([r.dataset_size for r in reports], dtype=np.float64)
+        if config.value_guard:
+            sizes = clip_sizes(sizes, config.dataset_size_ratio)
+        weights = client_weights(values, sizes, temperature, config.weighting,
+                                 guard_band=config.value_guard_band if config.value_guard else None)
+        if config.max_client_weight * len(reports) < 1.0:
+            log.warning("%d usable replies cannot meet max_client_weight=%g: weighting them evenly", len(reports),
+                        config.max_client_weight)
+        return cap_weights(weights, config.max_client_weight)
 
     def complete_round(self, server_round: int, reports: list[ClientReport], failures: list[str],
                        round_wall_s: float) -> str:
         """The end of round ``server_round`` (counted from the run's start), in order: aggregate, evaluate when
         due, record, checkpoint; after the last round, export the policy and write the summary. Returns the
-        round's progress line."""
-        aggregated = self.aggregate(reports, failures)
+        round's progress line; raises :class:`RunFailed` (after writing a failed summary) when the round
+        cannot be aggregated into a finite model."""
+        try:
+            aggregated = self.aggregate(reports, failures)
+        except RunFailed as error:
+            self.recorder.fail(str(error), server_round)
+            raise
         is_last = server_round >= self.config.rounds
         evaluation = None
         if server_round % self.config.eval_every == 0 or is_last:
@@ -120,12 +174,28 @@ class FederatedServer:
         line = self.recorder.record_round(server_round, aggregated, evaluation, round_wall_s)
         save_checkpoint(self.recorder.run_dir, server_round, self.actor_vector, self.critic_vector, self.fingerprints)
         self.completed_rounds = server_round
-        if is_last and evaluation is not None:
-            self.export_final_policy()
-            summary = self.recorder.finish(evaluation, server_round)
-            line += (f"\nfinal: return {summary['final_return']:.2f}, normalized score "
-                     f"{summary['final_normalized_score']:.1f} over {self.config.final_eval_episodes} episodes")
+        if is_last:
+            line += "\n" + self.finish(server_round, evaluation)
         return line
+
+    def finish(self, final_round: int, evaluation: EpisodeStats | None = None) -> str:
+        """Export the final policy and write the summary; a federation to which no client ever contributed
+        fails instead. Also what a resumed run whose last round was checkpointed, but not summarised, does."""
+        participants = self.recorder.participants()
+        never_used = sorted(set(self.recorder.client_levels) - participants)
+        extra = {"clients_never_used": never_used}
+        if not participants:
+            summary = self.recorder.fail("no round aggregated any client reply, so the federated model is still "
+                                         "the initial one (see dropped_clients in metrics.csv and the logs)",
+                                         final_round, extra)
+            return f"run failed: {summary['reason']}"
+        if evaluation is None:
+            evaluation = self.evaluate(self.config.final_eval_episodes, evaluation_seed(self.config.seed, final_round))
+        self.export_final_policy()
+        summary = self.recorder.finish(evaluation, final_round, extra)
+        return (f"final: return {summary['final_return']:.2f}, normalized score "
+                f"{summary['final_normalized_score']:.1f} over {self.config.final_eval_episodes} episodes"
+                + (f"; never took part: {', '.join(never_used)}" if never_used else ""))
 
     def evaluate(self, episodes: int, seed: int) -> EpisodeStats:
         unpack_into(self.evaluation_actor, self.actor_vector)
