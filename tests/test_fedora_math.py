@@ -11,7 +11,6 @@ import torch
 from common.algorithm.aggregation import (
     cap_weights,
     client_weights,
-    clip_to_robust_band,
     weighted_average,
 )
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
@@ -265,6 +264,6 @@ def test_one_lying_client_among_ten_cannot_exceed_the_cap():
     claimed = honest + [1e9]
     plain = client_weights(claimed, [5000] * 10, temperature=0.1)
     assert plain[-1] > 0.999  # unguarded FEDORA: the liar takes the federation
-    guarded = cap_weights(client_weights(clip_to_robust_band(claimed, 3.0), [5000] * 10, 0.1), cap=0.2)
+    guarded = cap_weights(client_weights(claimed, [5000] * 10, 0.1, guard_band=3.0), cap=0.2)
     assert guarded[-1] <= 0.2 + 1e-12 and guarded.sum() == pytest.approx(1.0)
     assert guarded.max() <= 0.2 + 1e-12
