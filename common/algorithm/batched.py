@@ -1,0 +1,486 @@
+"""C clients' local FEDORA updates as one batched computation: the same algorithm as :class:`LocalLearner`.
+
+Every network of every client is held stacked, weights ``[C, in, out]`` (twin critics ``[2C, in, out]``,
+client c's heads at rows 2c and 2c+1), and each layer of all C clients is one ``baddbmm``. Per-client
+state stays per client: each client's own generator draws its batch indices and target noise in the
+same order as its single learner would, and its own decay, step counters, Adam step, J_i and decay
+decision. Clients may hold different |D_i| and run different K (a client whose K is done, or whose
+policy-delay phase skips an actor update, is masked out of that update: its weights, moments and
+targets do not move). The state a round starts from and ends with is :class:`LocalLearner`'s own
+``state_dict`` per client, so the two learners are interchangeable round by round.
+
+``precision="bf16"`` runs the matmuls under CPU/CUDA autocast in bfloat16; weights, Adam moments,
+targets and their soft updates, critic outputs, TD targets and losses stay float32.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.algorithm.learner import LocalLearner, LocalObjective, ModelSpec
+from common.algorithm.report import LocalMetrics, LocalUpdate
+from common.data.transitions import TransitionDataset
+
+BETAS = (0.9, 0.999)  # torch.optim.Adam's defaults, as LocalLearner uses them
+EPSILON = 1e-8
+PRECISIONS = ("fp32", "bf16")
+
+
+class StackedMLP:
+    """``members`` independent ReLU MLPs as lists of stacked weight and bias tensors."""
+
+    def __init__(self, weights: list[torch.Tensor], biases: list[torch.Tensor]) -> None:
+        self.weights, self.biases = weights, biases  # [M, in, out], [M, 1, out]
+
+    def parameters(self) -> list[torch.Tensor]:
+        return [t for pair in zip(self.weights, self.biases) for t in pair]
+
+    def forward(self, x: torch.Tensor, detach: bool = False, heads: slice | None = None) -> torch.Tensor:
+        """x: [M, B, in] -> [M, B, out]; ``heads`` picks rows of the member axis (q1: every second)."""
+        last = len(self.weights) - 1
+        for index, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            if heads is not None:
+                weight, bias = weight[heads], bias[heads]
+            if detach:
+                weight, bias = weight.detach(), bias.detach()
+            x = torch.baddbmm(bias, x, weight)
+            if index < last:
+                x = torch.relu(x)
+        return x
+
+    def clone(self, requires_grad: bool = False) -> StackedMLP:
+        return StackedMLP([w.detach().clone().requires_grad_(requires_grad) for w in self.weights],
+                          [b.detach().clone().requires_grad_(requires_grad) for b in self.biases])
+
+    @torch.no_grad()
+    def copy_(self, other: StackedMLP, members: torch.Tensor | None = None) -> None:
+        """Copy ``other``'s weights in place, for every member or those where ``members`` is True."""
+        for mine, theirs in zip(self.parameters(), other.parameters()):
+            if members is None:
+                mine.copy_(theirs)
+            else:
+                mine.copy_(torch.where(members.view(-1, 1, 1), theirs, mine))
+
+
+class StackedAdam:
+    """Adam (torch's update, to rounding) over stacked parameters, with a step count per member."""
+
+    def __init__(self, parameters: list[torch.Tensor], lr: float, steps: torch.Tensor,
+                 moments: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+        self.parameters, self.lr, self.steps, self.moments = parameters, lr, steps, moments  # steps: [M] float
+
+    @torch.no_grad()
+    def step(self, members: torch.Tensor | None) -> None:
+        """One update of the members where ``members`` is True (all when None)."""
+        beta1, beta2 = BETAS
+        steps = self.steps + (1.0 if members is None else members.to(self.steps.dtype))
+        correction1 = (1 - beta1 ** steps).to(torch.float32).view(-1, 1, 1)  # in float64, as torch's Adam
+        correction2_sqrt = (1 - beta2 ** steps).sqrt().to(torch.float32).view(-1, 1, 1)
+        for parameter, (first, second) in zip(self.parameters, self.moments):
+            gradient = parameter.grad
+            new_first = first.lerp(gradient, 1 - beta1)
+            new_second = second * beta2 + (1 - beta2) * gradient * gradient
+            update = (self.lr / correction1) * new_first / (new_second.sqrt() / correction2_sqrt + EPSILON)
+            if members is None:
+                first.copy_(new_first)
+                second.copy_(new_second)
+                parameter.sub_(update)
+            else:
+                chosen = members.view(-1, 1, 1)
+                first.copy_(torch.where(chosen, new_first, first))
+                second.copy_(torch.where(chosen, new_second, second))
+                parameter.sub_(torch.where(chosen, update, torch.zeros_like(update)))
+            parameter.grad = None
+        self.steps = steps
+
+
+class BatchedLearner:
+    """The local update of C clients at once; see the module docstring."""
+
+    def __init__(self, spec: ModelSpec, objective: LocalObjective, datasets: Sequence[TransitionDataset],
+                 actor_lr: float, critic_lr: float, device: torch.device, seeds: Sequence[int],
+                 states: Sequence[dict[str, Any] | None] | None = None, precision: str = "fp32") -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision {precision!r}; expected one of {', '.join(PRECISIONS)}")
+        self.spec, self.objective, self.device, self.precision = spec, objective, device, precision
+        self.count = len(datasets)
+        self.actor_lr, self.critic_lr = actor_lr, critic_lr
+        states = list(states) if states is not None else [None] * self.count
+        # A client without saved state starts as its LocalLearner would (same seed, same initial networks).
+        states = [state if state is not None else
+                  LocalLearner(spec, objective, dataset, actor_lr, critic_lr, torch.device("cpu"), seed).state_dict()
+                  for state, dataset, seed in zip(states, datasets, seeds)]
+        self.sizes = torch.tensor([len(d) for d in datasets], device=device)
+        self.rows, self.split = _stack_rows(datasets, device)
+        self.observations = self.rows[:, :, : spec.obs_dim]
+        self.load_state_dicts(states)
+
+    # --- state: LocalLearner's state_dict, one per client ---
+
+    def load_state_dicts(self, states: Sequence[dict[str, Any]]) -> None:
+        device = self.device
+        self.actor = _stack_actor([s["actor"] for s in states], device, requires_grad=True)
+        self.critic = _stack_critic([s["critic"] for s in states], device, requires_grad=True)
+        self.target_actor = _stack_actor([s["target_actor"] for s in states], device)
+        self.target_critic = _stack_critic([s["target_critic"] for s in states], device)
+        self.previous_actor = _stack_actor([s["previous_actor"] for s in states], device)
+        self.federated_actor = self.actor.clone()
+        self.federated_critic = self.critic.clone()
+        self.actor_optimizer = _stack_adam(self.actor, [s["actor_optimizer"] for s in states], self.actor_lr, 1)
+        self.critic_optimizer = _stack_adam(self.critic, [s["critic_optimizer"] for s in states], self.critic_lr, 2)
+        self.generators = []
+        for state in states:
+            generator = torch.Generator(device=device)
+            generator.set_state(state["generator"])
+            self.generators.append(generator)
+        self.decay = [float(s["decay"]) for s in states]  # Python floats, as LocalLearner keeps them
+        self.optimizer_groups = [(s["actor_optimizer"]["param_groups"], s["critic_optimizer"]["param_groups"])
+                                 for s in states]
+        self.total_steps = [int(s["total_steps"]) for s in states]
+        self.rounds_done = [int(s["rounds_done"]) for s in states]
+        self.has_previous_actor = torch.tensor([bool(s["has_previous_actor"]) for s in states], device=device)
+
+    def state_dicts(self) -> list[dict[str, Any]]:
+        return [self.state_dict(c) for c in range(self.count)]
+
+    def state_dict(self, client: int) -> dict[str, Any]:
+        return {
+            "actor": _actor_state(self.actor, client),
+            "critic": _critic_state(self.critic, client),
+            "target_actor": _actor_state(self.target_actor, client),
+            "target_critic": _critic_state(self.target_critic, client),
+            "previous_actor": _actor_state(self.previous_actor, client),
+            "actor_optimizer": _adam_state(self.actor_optimizer, client, 1, self.optimizer_groups[client][0]),
+            "critic_optimizer": _adam_state(self.critic_optimizer, client, 2, self.optimizer_groups[client][1]),
+            "generator": self.generators[client].get_state(),
+            "decay": self.decay[client],
+            "total_steps": self.total_steps[client],
+            "rounds_done": self.rounds_done[client],
+            "has_previous_actor": bool(self.has_previous_actor[client]),
+        }
+
+    # --- one federation round for all C clients (Algorithm 1) ---
+
+    def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
+                  local_steps: Sequence[int]) -> list[LocalUpdate]:
+        """Each client starts from pi_fed (and Q_fed unless the critic stays local), trains its own K, is
+        measured and decays, exactly as :meth:`LocalLearner.run_round`."""
+        first_round = torch.tensor([done == 0 for done in self.rounds_done], device=self.device)
+        _fill_actor(self.federated_actor, federated_actor, self.spec, self.device)
+        personal = self.objective.personal_actor_layers
+        keep = [(w.detach().clone(), b.detach().clone()) for w, b in
+                zip(self.actor.weights[len(self.actor.weights) - personal:],
+                    self.actor.biases[len(self.actor.biases) - personal:])] if personal else []
+        self.actor.copy_(self.federated_actor)
+        for (weight, bias), (kept_weight, kept_bias) in zip(
+                zip(self.actor.weights[len(self.actor.weights) - personal:],
+                    self.actor.biases[len(self.actor.biases) - personal:]), keep):
+            with torch.no_grad():  # HDAFL: the client-specific last layers keep their local weights after round 1
+                weight.copy_(torch.where(first_round.view(-1, 1, 1), weight, kept_weight))
+                bias.copy_(torch.where(first_round.view(-1, 1, 1), bias, kept_bias))
+        if federated_critic is not None:
+            _fill_critic(self.federated_critic, federated_critic, self.spec, self.device)
+            self.critic.copy_(self.federated_critic)
+        else:  # Fed-A: the critic never leaves the client; Q_fed is simply the local critic
+            self.federated_critic.copy_(self.critic)
+        self.target_actor.copy_(self.actor, first_round)
+        self.target_critic.copy_(self.critic, first_round.repeat_interleave(2))
+        federated_values = self.policy_values(self.federated_actor, self.federated_critic)
+        losses = self.train(list(local_steps))
+        values = self.policy_values(self.actor, self.critic)
+        updates = []
+        for client in range(self.count):
+            if self.objective.local_decay and federated_values[client] >= values[client]:
+                self.decay[client] *= self.objective.decay_rate
+            self.rounds_done[client] += 1
+            metrics = LocalMetrics(policy_value=values[client], federated_policy_value=federated_values[client],
+                                   local_decay=self.decay[client], local_steps=int(local_steps[client]),
+                                   **{name: values_[client] for name, values_ in losses.items()})
+            updates.append(LocalUpdate(_pack_actor(self.actor, client), _pack_critic(self.critic, client), metrics))
+        self.previous_actor.copy_(self.actor)
+        self.has_previous_actor[:] = True
+        return updates
+
+    @torch.no_grad()
+    def policy_values(self, actor: StackedMLP, critic: StackedMLP) -> list[float]:
+        """J_c = mean over client c's own states of Q_1(s, pi(s)) (padding rows excluded)."""
+        with self.autocast():
+            actions = self.act(actor, self.observations)
+            q1 = self.q1(critic, self.observations, actions).float()
+        valid = torch.arange(q1.shape[1], device=self.device)[None, :] < self.sizes[:, None]
+        return ((q1 * valid).sum(1) / self.sizes).tolist()
+
+    # --- K local steps for every client ---
+
+    def train(self, steps: list[int]) -> dict[str, list[float]]:
+        objective = self.objective
+        with torch.no_grad(), self.autocast():  # pi_fed and pi_prev are fixed for the round: evaluate them once
+            federated_actions = (self.act(self.federated_actor, self.observations).float()
+                                 if objective.federated_proximal > 0 else None)
+            previous_actions = (self.act(self.previous_actor, self.observations).float()
+                                if objective.previous_proximal > 0 and bool(self.has_previous_actor.any()) else None)
+        critic_totals = torch.zeros(self.count, device=self.device)
+        actor_totals = torch.zeros(2, self.count, device=self.device)  # actor loss, bc loss
+        actor_updates = torch.zeros(self.count, device=self.device)
+        steps_tensor = torch.tensor(steps, device=self.device)
+        clients = torch.arange(self.count, device=self.device)
+        for step in range(max(steps, default=0)):
+            active = step < steps_tensor
+            indices = self.sample_indices(active)
+            rows = self.rows[clients[:, None], indices]
+            s, a, r, s2, done = torch.split(rows, self.split, dim=2)
+            critic_loss = self.critic_step(s, a, r.squeeze(2), s2, done.squeeze(2), active)
+            critic_totals += torch.where(active, critic_loss, 0.0)
+            for client in range(self.count):
+                self.total_steps[client] += int(active[client])
+            update = active & torch.tensor([t % objective.policy_delay == 0 for t in self.total_steps],
+                                           device=self.device)
+            if bool(update.any()):
+                actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
+                                                      _rows(previous_actions, indices), update)
+                actor_totals += torch.where(update, torch.stack([actor_loss, bc_loss]), 0.0)
+                actor_updates += update
+                self.soft_update_targets(update)
+        critic_loss = critic_totals / steps_tensor.clamp(min=1)
+        actor_loss, bc_loss = actor_totals / actor_updates.clamp(min=1)
+        return {"critic_loss": critic_loss.tolist(), "actor_loss": actor_loss.tolist(), "bc_loss": bc_loss.tolist()}
+
+    def sample_indices(self, active: torch.Tensor) -> torch.Tensor:
+        """Each active client's batch from its own generator, as its single learner draws it; [C, B]."""
+        batch = self.objective.batch_size
+        rows = []
+        for client, generator in enumerate(self.generators):
+            if bool(active[client]):
+                rows.append(torch.randint(int(self.sizes[client]), (batch,), generator=generator, device=self.device))
+            else:
+                rows.append(torch.zeros(batch, dtype=torch.long, device=self.device))
+        return torch.stack(rows)
+
+    def target_noise(self, active: torch.Tensor) -> torch.Tensor:
+        shape = (self.objective.batch_size, self.spec.action_dim)
+        return torch.stack([torch.randn(shape, generator=generator, device=self.device) if bool(active[client])
+                            else torch.zeros(shape, device=self.device)
+                            for client, generator in enumerate(self.generators)])
+
+    def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """r + gamma (1 - d) Q~(s', a~), Q~ = max(min target twin, min federated twin) when optimistic."""
+        objective, max_action = self.objective, self.spec.max_action
+        noise = self.target_noise(active)
+        noise = (noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip) * max_action
+        with self.autocast():
+            next_actions = (self.act(self.target_actor, s2).float() + noise).clamp(-max_action, max_action)
+            next_value = self.twin(self.target_critic, s2, next_actions).float().min(dim=1).values
+            if objective.optimistic_critic:
+                federated = self.twin(self.federated_critic, s2, next_actions).float().min(dim=1).values
+                next_value = torch.maximum(next_value, federated)
+        return r + objective.discount * (1.0 - done) * next_value
+
+    def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor,
+                    active: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            target = self.critic_target(r, s2, done, active)
+        with self.autocast():
+            q = self.twin(self.critic, s, a).float()  # [C, 2, B]
+        losses = ((q - target[:, None, :]) ** 2).mean(dim=2).sum(dim=1)  # per client: mse(Q1, y) + mse(Q2, y)
+        losses.sum().backward()  # clients' parameters are disjoint: each gets its own loss's gradient
+        self.critic_optimizer.step(None if bool(active.all()) else active.repeat_interleave(2))
+        return losses.detach()
+
+    def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
+                   previous_actions: torch.Tensor | None, update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """decay_c (-lambda_c Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
+        + alpha_prev ||pi(s) - pi_prev(s)||^2 for each client c; no gradient reaches the critic."""
+        objective = self.objective
+        with self.autocast():
+            actions = self.act(self.actor, s).float()
+            q = self.q1(self.critic, s, actions, detach=True).float()
+        lam = objective.td3bc_alpha / q.abs().mean(dim=1).detach()
+        bc = ((actions - a) ** 2).mean(dim=(1, 2))
+        decay = torch.tensor(self.decay, dtype=torch.float32, device=self.device)
+        losses = decay * (-lam * q.mean(dim=1) + bc)
+        if objective.federated_proximal > 0 and federated_actions is not None:
+            losses = losses + objective.federated_proximal * ((actions - federated_actions) ** 2).mean(dim=(1, 2))
+        if objective.previous_proximal > 0 and previous_actions is not None:
+            previous = ((actions - previous_actions) ** 2).mean(dim=(1, 2))
+            losses = losses + objective.previous_proximal * torch.where(self.has_previous_actor, previous, 0.0)
+        torch.where(update, losses, 0.0).sum().backward()
+        self.actor_optimizer.step(None if bool(update.all()) else update)
+        return losses.detach(), bc.detach()
+
+    @torch.no_grad()
+    def soft_update_targets(self, update: torch.Tensor) -> None:
+        tau = self.objective.tau
+        for online, target, members in ((self.actor, self.target_actor, update),
+                                        (self.critic, self.target_critic, update.repeat_interleave(2))):
+            weight = (tau * members.to(torch.float32)).view(-1, 1, 1)
+            for mine, theirs in zip(target.parameters(), online.parameters()):
+                mine.lerp_(theirs, weight)
+
+    # --- the networks, batched over clients ---
+
+    def act(self, actor: StackedMLP, observations: torch.Tensor) -> torch.Tensor:
+        return self.spec.max_action * torch.tanh(actor.forward(observations))
+
+    def twin(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Both heads of every client: [C, 2, B]."""
+        x = torch.cat([observations, actions], dim=-1)
+        count, batch, width = x.shape
+        x = x[:, None].expand(count, 2, batch, width).reshape(2 * count, batch, width)
+        return critic.forward(x).view(count, 2, batch)
+
+    def q1(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor,
+           detach: bool = False) -> torch.Tensor:
+        """Q_1 of every client: [C, B]."""
+        x = torch.cat([observations, actions], dim=-1)
+        return critic.forward(x, detach=detach, heads=slice(0, None, 2)).squeeze(-1)
+
+    @contextlib.contextmanager
+    def autocast(self) -> Iterator[None]:
+        if self.precision == "bf16":
+            with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16):
+                yield
+        else:
+            yield
+
+
+# --- conversions between LocalLearner's per-client modules and the stacked tensors ---
+
+def _rows(table: torch.Tensor | None, indices: torch.Tensor) -> torch.Tensor | None:
+    if table is None:
+        return None
+    return table[torch.arange(table.shape[0], device=table.device)[:, None], indices]
+
+
+def _stack_rows(datasets: Sequence[TransitionDataset], device: torch.device) -> tuple[torch.Tensor, tuple[int, ...]]:
+    """Every client's D_i as one zero-padded [C, N_max, width] tensor (padding rows are never sampled)."""
+    largest = max(len(d) for d in datasets)
+    first = datasets[0]
+    width = 2 * first.obs_dim + first.action_dim + 2
+    rows = torch.zeros(len(datasets), largest, width, device=device)
+    for client, dataset in enumerate(datasets):
+        table = np.concatenate([dataset.observations, dataset.actions, dataset.rewards[:, None],
+                                dataset.next_observations, dataset.terminals[:, None]], axis=1)
+        rows[client, : len(dataset)] = torch.as_tensor(table, dtype=torch.float32)
+    return rows, (first.obs_dim, first.action_dim, 1, first.obs_dim, 1)
+
+
+def _linear_keys(state: dict[str, torch.Tensor]) -> list[str]:
+    return sorted({key.rsplit(".", 1)[0] for key in state}, key=lambda k: int(k.split(".")[-1]))
+
+
+def _stack_actor(states: list[dict[str, torch.Tensor]], device: torch.device,
+                 requires_grad: bool = False) -> StackedMLP:
+    """nn.Linear weights are [out, in]: stacked transposed, [C, in, out]."""
+    layers = _linear_keys(states[0])
+    weights = [torch.stack([s[f"{k}.weight"].t() for s in states]).to(device).contiguous() for k in layers]
+    biases = [torch.stack([s[f"{k}.bias"][None] for s in states]).to(device) for k in layers]
+    return StackedMLP([w.requires_grad_(requires_grad) for w in weights],
+                      [b.requires_grad_(requires_grad) for b in biases])
+
+
+def _stack_critic(states: list[dict[str, torch.Tensor]], device: torch.device,
+                  requires_grad: bool = False) -> StackedMLP:
+    """EnsembleLinear weights are [2, in, out] per client: stacked as [2C, in, out]."""
+    layers = _linear_keys(states[0])
+    weights = [torch.cat([s[f"{k}.weight"] for s in states]).to(device).contiguous() for k in layers]
+    biases = [torch.cat([s[f"{k}.bias"] for s in states]).to(device).contiguous() for k in layers]
+    return StackedMLP([w.requires_grad_(requires_grad) for w in weights],
+                      [b.requires_grad_(requires_grad) for b in biases])
+
+
+def _actor_state(actor: StackedMLP, client: int) -> dict[str, torch.Tensor]:
+    state = {}
+    for index, (weight, bias) in enumerate(zip(actor.weights, actor.biases)):
+        state[f"net.{2 * index}.weight"] = weight[client].detach().t().cpu().contiguous()
+        state[f"net.{2 * index}.bias"] = bias[client, 0].detach().cpu().clone()
+    return state
+
+
+def _critic_state(critic: StackedMLP, client: int) -> dict[str, torch.Tensor]:
+    state = {}
+    for index, (weight, bias) in enumerate(zip(critic.weights, critic.biases)):
+        state[f"layers.{index}.weight"] = weight[2 * client: 2 * client + 2].detach().cpu().clone()
+        state[f"layers.{index}.bias"] = bias[2 * client: 2 * client + 2].detach().cpu().clone()
+    return state
+
+
+def _pack_actor(actor: StackedMLP, client: int) -> np.ndarray:
+    """The same vector as :func:`common.algorithm.packing.pack` of client ``client``'s Actor."""
+    return np.concatenate([t.reshape(-1).numpy() for t in _actor_state(actor, client).values()])
+
+
+def _pack_critic(critic: StackedMLP, client: int) -> np.ndarray:
+    return np.concatenate([t.reshape(-1).numpy() for t in _critic_state(critic, client).values()])
+
+
+@torch.no_grad()
+def _fill_actor(actor: StackedMLP, vector: np.ndarray, spec: ModelSpec, device: torch.device) -> None:
+    """Every client's copy set from one packed actor vector (pi_fed)."""
+    source, offset = torch.as_tensor(vector, device=device), 0
+    for weight, bias in zip(actor.weights, actor.biases):
+        count = weight.shape[1] * weight.shape[2]
+        weight.copy_(source[offset: offset + count].view(weight.shape[2], weight.shape[1]).t()[None])
+        offset += count
+        bias.copy_(source[offset: offset + bias.shape[2]].view(1, 1, -1))
+        offset += bias.shape[2]
+
+
+@torch.no_grad()
+def _fill_critic(critic: StackedMLP, vector: np.ndarray, spec: ModelSpec, device: torch.device) -> None:
+    source, offset = torch.as_tensor(vector, device=device), 0
+    for weight, bias in zip(critic.weights, critic.biases):
+        count = 2 * weight.shape[1] * weight.shape[2]
+        weight.copy_(source[offset: offset + count].view(2, weight.shape[1], weight.shape[2]).repeat(
+            weight.shape[0] // 2, 1, 1))
+        offset += count
+        bias.copy_(source[offset: offset + 2 * bias.shape[2]].view(2, 1, -1).repeat(bias.shape[0] // 2, 1, 1))
+        offset += 2 * bias.shape[2]
+
+
+def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: int) -> StackedAdam:
+    """torch.optim.Adam state dicts (one per client, possibly never stepped) as one StackedAdam; ``rows`` is
+    how many members of the stack each client owns (actor 1, twin critic 2)."""
+    parameters = net.parameters()
+    moments = []
+    for index, parameter in enumerate(parameters):
+        firsts, seconds = [], []
+        for client, state in enumerate(states):
+            saved = state["state"].get(index)
+            shape = parameter[rows * client: rows * client + rows].shape
+            if saved is None:
+                firsts.append(torch.zeros(shape))
+                seconds.append(torch.zeros(shape))
+            else:
+                first, second = saved["exp_avg"], saved["exp_avg_sq"]
+                if rows == 1:  # the actor: nn.Linear's [out, in] weights and [out] biases, stacked as [1, in, out]
+                    first, second = (first.t()[None], second.t()[None]) if index % 2 == 0 else \
+                        (first[None, None], second[None, None])
+                firsts.append(first)
+                seconds.append(second)
+        moments.append((torch.cat(firsts).to(parameter.device).contiguous(),
+                        torch.cat(seconds).to(parameter.device).contiguous()))
+    steps = torch.tensor([float(state["state"][0]["step"]) if 0 in state["state"] else 0.0 for state in states],
+                         dtype=torch.float64, device=parameters[0].device).repeat_interleave(rows)
+    return StackedAdam(parameters, lr, steps, moments)
+
+
+def _adam_state(optimizer: StackedAdam, client: int, rows: int, groups: list[dict[str, Any]]) -> dict[str, Any]:
+    """Client ``client``'s part as a torch.optim.Adam state dict that LocalLearner can load."""
+    step = float(optimizer.steps[rows * client])
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    if step > 0:
+        for index, (first, second) in enumerate(optimizer.moments):
+            if rows == 1:  # the actor: back to nn.Linear's [out, in] weights and [out] biases
+                first_c, second_c = ((first[client].t(), second[client].t()) if index % 2 == 0
+                                     else (first[client, 0], second[client, 0]))
+            else:
+                first_c, second_c = first[rows * client: rows * client + rows], second[rows * client: rows * client + rows]
+            state[index] = {"step": torch.tensor(step),  # contiguous: the fused Adam kernel reads raw memory
+                            "exp_avg": first_c.detach().cpu().contiguous().clone(),
+                            "exp_avg_sq": second_c.detach().cpu().contiguous().clone()}
+    return {"state": state, "param_groups": [dict(group) for group in groups]}

@@ -1,0 +1,81 @@
+"""The batched learner is the same algorithm as C single learners: same vectors, J_i and decay decisions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from common.algorithm.batched import BatchedLearner
+from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
+from common.runs.benchmark import synthetic_dataset
+from common.runs.config import ExperimentConfig, objective, resolve
+
+SPEC = ModelSpec(obs_dim=5, action_dim=2, max_action=1.0, hidden_sizes=(32, 32))
+SIZES = (300, 520, 260)  # different |D_i|: different K, and a different policy-delay phase after round 1
+SEEDS = (11, 22, 33)
+TOLERANCE = 1e-5
+
+
+def learners(algorithm: str, precision: str = "fp32"):
+    config = resolve(ExperimentConfig(algorithm=algorithm, batch_size=64, decay_rate=0.9))
+    datasets = [synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)]
+    singles = [LocalLearner(SPEC, objective(config), d, 3e-4, 3e-4, torch.device("cpu"), seed)
+               for d, seed in zip(datasets, SEEDS)]
+    batched = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), SEEDS,
+                             precision=precision)
+    return config, singles, batched
+
+
+def steps_for(config: ExperimentConfig) -> list[int]:
+    return [max(1, size // config.batch_size) * 3 + client for client, size in enumerate(SIZES)]  # odd and even K
+
+
+@pytest.mark.parametrize("algorithm", ["fedora", "fed-a", "fed-ac-prox", "hdafl"])
+def test_three_batched_clients_end_each_round_as_three_single_learners(algorithm):
+    torch.manual_seed(0)
+    config, singles, batched = learners(algorithm)
+    actor, critic = initial_vectors(SPEC, seed=5)
+    for _ in range(3):
+        federated_critic = critic if config.federate_critic else None
+        expected = [learner.run_round(actor, federated_critic, k) for learner, k in zip(singles, steps_for(config))]
+        got = batched.run_round(actor, federated_critic, steps_for(config))
+        for single, mine in zip(expected, got):
+            assert np.abs(single.actor_vector - mine.actor_vector).max() <= TOLERANCE
+            assert np.abs(single.critic_vector - mine.critic_vector).max() <= TOLERANCE
+            assert mine.metrics.local_steps == single.metrics.local_steps
+            assert mine.metrics.local_decay == single.metrics.local_decay  # the same decay decisions
+            for name in ("policy_value", "federated_policy_value", "critic_loss", "actor_loss", "bc_loss"):
+                assert getattr(mine.metrics, name) == pytest.approx(getattr(single.metrics, name), rel=1e-4, abs=1e-5)
+        # the next round starts from the federation's average, as a server would send it
+        actor = np.mean([u.actor_vector for u in expected], axis=0).astype(np.float32)
+        critic = np.mean([u.critic_vector for u in expected], axis=0).astype(np.float32)
+    assert [s.total_steps for s in singles] == batched.total_steps
+
+
+def test_a_batched_clients_state_continues_in_a_single_learner_and_back():
+    config, singles, batched = learners("fedora")
+    actor, critic = initial_vectors(SPEC, seed=5)
+    steps = steps_for(config)
+    batched.run_round(actor, critic, steps)
+    for single, state in zip(singles, batched.state_dicts()):
+        single.load_state_dict(state)
+    expected = [learner.run_round(actor, critic, k) for learner, k in zip(singles, steps)]
+    datasets = [synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)]
+    again = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), SEEDS,
+                           states=batched.state_dicts())
+    got = again.run_round(actor, critic, steps)
+    for single, mine in zip(expected, got):
+        assert np.abs(single.actor_vector - mine.actor_vector).max() <= TOLERANCE
+        assert np.abs(single.critic_vector - mine.critic_vector).max() <= TOLERANCE
+
+
+def test_bf16_stays_close_and_keeps_float32_state():
+    config, _, batched = learners("fedora", precision="bf16")
+    _, _, reference = learners("fedora")
+    actor, critic = initial_vectors(SPEC, seed=5)
+    got = batched.run_round(actor, critic, steps_for(config))
+    expected = reference.run_round(actor, critic, steps_for(config))
+    assert all(t.dtype == torch.float32 for t in batched.actor.parameters() + batched.critic.parameters())
+    for mine, fp32 in zip(got, expected):
+        assert np.all(np.isfinite(mine.actor_vector)) and np.abs(mine.actor_vector - fp32.actor_vector).max() < 0.05
