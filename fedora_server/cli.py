@@ -18,12 +18,13 @@ import sys
 import time
 from pathlib import Path
 
+from common.algorithm.batched import PRECISIONS
 from common.algorithm.device import DeviceError
 from common.data.formats import datasets_root
 from common.data.inspect import inspect_source
 from common.data.transitions import DatasetError
 from common.runs.baselines import run_offline_baseline
-from common.runs.benchmark import benchmark_local_update
+from common.runs.benchmark import ENGINES, benchmark_local_update
 from common.runs.compare import plot_compared_runs
 from common.runs.config import (
     ConfigError,
@@ -38,6 +39,7 @@ from common.runs.datasets import (
     ensure_partition,
     reference_returns,
 )
+from common.runs.engine import run_batched_federation
 from common.runs.recorder import write_resolved_config
 from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
@@ -75,12 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="continue an interrupted federated run from its last checkpoint, with its own config")
     run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
 
-    bench = commands.add_parser("bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets)")
-    bench.add_argument("--steps", type=positive_int, default=2000, help="local steps timed")
-    bench.add_argument("--device", default="cpu")
+    bench = commands.add_parser(
+        "bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets, batch 256, |D_i| 5000)")
+    bench.add_argument("--steps", type=positive_int, default=2000, help="local steps timed, per client")
+    bench.add_argument("--clients", type=positive_int, default=1, help="clients updated in one round")
+    bench.add_argument("--engine", choices=ENGINES, default="single",
+                       help="single: one learner per client, in turn; batched: all clients as one computation")
+    bench.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                       help="bf16: matmuls under autocast (batched engine only); state and losses stay fp32")
+    bench.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     bench.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's choice)")
     bench.add_argument("--obs-dim", type=positive_int, default=11, help="observation width (Hopper: 11)")
     bench.add_argument("--action-dim", type=positive_int, default=3, help="action width (Hopper: 3)")
+    bench.add_argument("--json", action="store_true", help="end with one JSON line of the measurement")
 
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task)
@@ -118,6 +127,11 @@ def run_command(args: argparse.Namespace) -> int:
     reference_returns(config)
     if not config.federated:
         run_offline_baseline(config, run_dir, partition)
+        return print_summary(config, run_dir)
+    if config.engine == "batched":
+        if args.processes:
+            raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
+        run_batched_federation(config, run_dir, partition)
         return print_summary(config, run_dir)
     status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout)
     if not (run_dir / "summary.json").is_file():
@@ -163,11 +177,18 @@ def print_summary(config: ExperimentConfig, run_dir: Path) -> int:
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    result = benchmark_local_update(steps=args.steps, obs_dim=args.obs_dim, action_dim=args.action_dim,
-                                    device=args.device, threads=args.threads)
-    print(f"FEDORA local update, obs {args.obs_dim}, act {args.action_dim}, batch {result['batch_size']}, "
-          f"{result['device']} ({result['threads']} threads): {result['steps_per_second']:.1f} steps/s "
-          f"({result['steps']} steps in {result['seconds']:.2f} s)")
+    try:
+        result = benchmark_local_update(steps=args.steps, clients=args.clients, engine=args.engine,
+                                        precision=args.precision, obs_dim=args.obs_dim, action_dim=args.action_dim,
+                                        device=args.device, threads=args.threads)
+    except (ValueError, RuntimeError) as error:  # an unknown device, a missing CUDA, bf16 on the single engine
+        raise ConfigError(f"bench: {error}") from None
+    print(f"FEDORA local update, {result['clients']} client(s), {result['engine']} engine, {result['precision']}, "
+          f"obs {args.obs_dim}, act {args.action_dim}, batch {result['batch_size']}, {result['device']} "
+          f"({result['threads']} threads): {result['client_steps_per_s']:.1f} client steps/s "
+          f"({result['steps']} steps per client in {result['seconds']:.2f} s)")
+    if args.json:
+        print(json.dumps(result))
     return 0
 
 

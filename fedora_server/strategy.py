@@ -13,7 +13,6 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from logging import INFO, WARNING
 
-import numpy as np
 from flwr.common import (
     FitIns,
     FitRes,
@@ -30,8 +29,7 @@ from flwr.server.strategy import Strategy
 
 from common.algorithm.report import ClientReport, ReportError
 from common.runs.config import to_json
-from common.runs.server import FederatedServer
-from common.seeds import sampling_seed
+from common.runs.server import FederatedServer, sample_clients
 
 FIRST_ROUND_WAIT_S = 120  # how long round 1 waits for every client to connect before starting with fewer
 
@@ -80,19 +78,17 @@ class FedoraStrategy(Strategy):
         return [(client, fit_ins) for client in clients]
 
     def sample(self, client_manager: ClientManager, wanted: int, round_number: int) -> list[ClientProxy]:
-        """|N_t| clients drawn by a generator seeded with the experiment seed and the round, from the
-        available clients ordered by name, so that a seed gives the same clients every time it runs."""
+        """|N_t| clients by :func:`sample_clients`, from the available clients ordered by name (asked once;
+        Flower's node ids are random per run, names are not)."""
         available = client_manager.all()
         if wanted >= len(available):
             return list(available.values())
         self.learn_names([proxy for cid, proxy in available.items() if cid not in self.names], round_number)
-        ordered = sorted(available.values(), key=lambda proxy: (self.names.get(proxy.cid, "~"), proxy.cid))
-        picks = np.random.default_rng([sampling_seed(self.config.seed), round_number]).choice(
-            len(ordered), size=wanted, replace=False)
-        return [ordered[index] for index in sorted(picks)]
+        by_key = {self.names.get(cid, f"~{cid}"): proxy for cid, proxy in available.items()}  # unnamed sort last
+        return [by_key[key] for key in sample_clients(list(by_key), wanted, self.config.seed, round_number)]
 
     def learn_names(self, proxies: list[ClientProxy], round_number: int) -> None:
-        """Ask new nodes their client name (Flower's node ids are random per run, names are not)."""
+        """Ask new nodes their client name."""
         def ask(proxy: ClientProxy) -> tuple[ClientProxy, object]:
             try:
                 reply = proxy.get_properties(GetPropertiesIns({}), timeout=self.config.round_timeout_s,

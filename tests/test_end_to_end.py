@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 REPO = Path(__file__).resolve().parent.parent
 TINY = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1, random: 1}",
@@ -81,6 +82,19 @@ def test_a_seed_samples_the_same_clients_every_time(tmp_path):
         tables.append([{k: v for k, v in row.items() if k not in ("round_wall_s", "elapsed_s")} for row in rows])
     assert all(int(row["clients_used"]) == 3 for row in tables[0])
     assert tables[0] == tables[1]
+
+
+def test_the_batched_engine_ends_round_one_with_the_flower_simulations_model(tmp_path):
+    longer = ["--set", "rounds=1", "--set", "local_epochs=5"]
+    vectors = []
+    for engine in ("flower", "batched"):
+        _, run_dir = run_fedora(tmp_path / engine, *longer, "--set", f"engine={engine}")
+        check_run_dir(run_dir, rounds=1)
+        vectors.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
+    flower, batched = vectors
+    for name in ("actor", "critic"):
+        assert (flower[name] - batched[name]).abs().max() <= 1e-5, name
+    assert flower["actor_fingerprint"] == batched["actor_fingerprint"]
 
 
 @pytest.mark.parametrize("algorithm", ["centralized", "individual"])

@@ -1,4 +1,4 @@
-"""``fedora bench``: local-update steps/s of the full FEDORA loss on Hopper-sized nets."""
+"""``fedora bench``: local-update steps/s of the full FEDORA loss on Hopper-sized nets, one or many clients."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import time
 import numpy as np
 import torch
 
+from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -24,24 +25,49 @@ def synthetic_dataset(size: int, obs_dim: int, action_dim: int, seed: int = 0) -
     )
 
 
-def benchmark_local_update(steps: int = 2000, obs_dim: int = 11, action_dim: int = 3, dataset_size: int = 5000,
-                           device: str = "cpu", threads: int | None = None, warmup: int = 200) -> dict[str, float]:
-    """Two FEDORA rounds (the second with pi_prev, so every loss term is on); times the second."""
+ENGINES = ("single", "batched")
+
+
+def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "single", precision: str = "fp32",
+                           obs_dim: int = 11, action_dim: int = 3, dataset_size: int = 5000, device: str = "cpu",
+                           threads: int | None = None, warmup: int = 200) -> dict[str, float | int | str]:
+    """Two FEDORA rounds of ``clients`` Hopper-sized clients (the second with pi_prev, so every loss term is on);
+    times the second. ``single``: one LocalLearner per client, one after another (as a round's clients share a
+    machine today); ``batched``: one BatchedLearner for all of them."""
     if threads is not None:
         torch.set_num_threads(threads)
+    if engine not in ENGINES:
+        raise ValueError(f"engine {engine!r}; expected one of {', '.join(ENGINES)}")
+    if engine == "single" and precision != "fp32":
+        raise ValueError("precision: the single learner runs fp32 only; bf16 needs --engine batched")
     config = resolve(ExperimentConfig(algorithm="fedora"))
     spec = ModelSpec(obs_dim, action_dim, 1.0, config.hidden_sizes)
-    learner = LocalLearner(spec, objective(config), synthetic_dataset(dataset_size, obs_dim, action_dim),
-                           config.actor_lr, config.critic_lr, torch.device(device), seed=0)
+    datasets = [synthetic_dataset(dataset_size, obs_dim, action_dim, seed=c) for c in range(clients)]
+    target = torch.device(device)
     actor, critic = initial_vectors(spec, seed=0)
-    learner.run_round(actor, critic, warmup)
+    if engine == "batched":
+        learner = BatchedLearner(spec, objective(config), datasets, config.actor_lr, config.critic_lr, target,
+                                 list(range(clients)), precision=precision)
+
+        def run(local_steps: int) -> None:
+            learner.run_round(actor, critic, [local_steps] * clients)
+    else:
+        learners = [LocalLearner(spec, objective(config), d, config.actor_lr, config.critic_lr, target, seed=c)
+                    for c, d in enumerate(datasets)]
+
+        def run(local_steps: int) -> None:
+            for single in learners:
+                single.run_round(actor, critic, local_steps)
+    run(warmup)
     _synchronize(device)
     start = time.perf_counter()
-    learner.run_round(actor, critic, steps)
+    run(steps)
     _synchronize(device)
     elapsed = time.perf_counter() - start
-    return {"steps": steps, "seconds": elapsed, "steps_per_second": steps / elapsed, "device": device,
-            "threads": torch.get_num_threads(), "batch_size": config.batch_size}
+    return {"client_steps_per_s": clients * steps / elapsed, "steps_per_second": steps / elapsed,
+            "clients": clients, "engine": engine, "precision": precision, "device": device,
+            "threads": torch.get_num_threads(), "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
+            "dataset_size": dataset_size, "obs_dim": obs_dim, "action_dim": action_dim}
 
 
 def _synchronize(device: str) -> None:

@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from common.algorithm.batched import PRECISIONS
 from common.algorithm.learner import LocalObjective, local_steps_per_round
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
@@ -31,6 +32,7 @@ PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: 
 
 ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl", "centralized", "individual")
 WEIGHTINGS = ("fedora", "dataset-size", "uniform")
+ENGINES = ("flower", "batched")
 FEDERATED_ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl")
 
 
@@ -98,6 +100,8 @@ class ExperimentConfig:
     final_eval_episodes: int = 20
 
     # --- runtime ---
+    engine: str = "flower"  # flower: a Flower federation (simulation or processes); batched: one process, no Flower
+    precision: str = "fp32"  # fp32 | bf16 (batched engine: matmuls under autocast; state and losses stay fp32)
     device: str = "cpu"  # cpu | cuda | auto
     torch_threads: int = 1  # per client process; 2 clients share this 2-core machine
     parallel_clients: int = 2  # simulation: clients trained at the same time
@@ -262,6 +266,10 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(all(NAME_PATTERN.fullmatch(level) for level in config.client_mix), "client_mix",
             "level names made of letters, digits, '-' and '_'")
     require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
+    require(config.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}")
+    require(config.precision in PRECISIONS, "precision", f"one of {', '.join(PRECISIONS)}")
+    require(config.precision == "fp32" or config.engine == "batched", "precision",
+            "fp32 with engine flower (bf16 needs engine batched)")
     require(bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
             "client_mix", "a mapping of level: client count with at least one client")
     require(1 <= config.clients_per_round <= config.num_clients, "clients_per_round",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import secrets
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ from common.runs.recorder import (
     save_checkpoint,
 )
 from common.runs.rundir import client_levels_by_name, client_sizes_by_name
-from common.seeds import evaluation_seed
+from common.seeds import evaluation_seed, sampling_seed
 from common.tasks import get_task
 from common.tasks.base import EpisodeStats, Task
 
@@ -45,6 +46,17 @@ log = logging.getLogger("fedora.server")
 
 class RunFailed(RuntimeError):
     """The federation cannot go on to a meaningful policy; the run's summary says why."""
+
+
+def sample_clients(names: Sequence[str], wanted: int, seed: int, server_round: int) -> list[str]:
+    """|N_t| of the clients ``names``, drawn by a generator seeded with the experiment seed and the round from
+    the names in sorted order: a seed samples the same clients every time, on either engine."""
+    ordered = sorted(names)
+    if wanted >= len(ordered):
+        return ordered
+    picks = np.random.default_rng([sampling_seed(seed), server_round]).choice(len(ordered), size=wanted,
+                                                                               replace=False)
+    return [ordered[index] for index in sorted(picks)]
 
 
 def run_key(run_dir: Path) -> str:
