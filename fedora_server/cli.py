@@ -16,6 +16,8 @@ import os
 import signal
 import sys
 import time
+import traceback
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from common.algorithm.batched import PRECISIONS
@@ -51,6 +53,13 @@ from fedora_server.launch import run_federation
 FEDERATION_TIMEOUT_S = 6 * 3600
 
 
+def package_version() -> str:
+    try:
+        return version("fedora-flower")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -63,6 +72,8 @@ def positive_int(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fedora", description="FEDORA federated offline RL on Flower")
+    parser.add_argument("--version", action="version", version=f"fedora {package_version()}")
+    parser.add_argument("--debug", action="store_true", help="print the traceback of an expected failure too")
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="run an experiment (default: the embedded default federation)")
@@ -381,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
             return handlers[args.command](args)
         return args.handler(args)
     except (ConfigError, DatasetError, TaskError, DeviceError) as error:
+        if args.debug:
+            traceback.print_exc()
         print(f"fedora: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -222,7 +222,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     override_values = parse_overrides(overrides or [])
     _check_known(override_values, "--set")
     coerced.update({k: _coerce(k, v, "--set") for k, v in override_values.items()})
-    return resolve(ExperimentConfig(**coerced), source)
+    return resolve(ExperimentConfig(**coerced), f"{source} + --set" if override_values else source)
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
