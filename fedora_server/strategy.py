@@ -51,7 +51,8 @@ class FedoraStrategy(Strategy):
         self.round_started = time.monotonic()
         self.sampled: list[str] = []  # node ids asked to fit this round
         self.names: dict[str, str] = {}  # node id -> the client name recorded for it
-        self.owners: dict[str, str] = {}  # client name -> the node id that first claimed it
+        self.owners: dict[str, str] = {}  # client name -> the node id that holds it
+        self.connected: set[str] = set()  # node ids available when this round was configured
 
     def absolute_round(self, server_round: int) -> int:
         return self.start_round + server_round
@@ -62,6 +63,7 @@ class FedoraStrategy(Strategy):
     def configure_fit(self, server_round: int, parameters: Parameters,
                       client_manager: ClientManager) -> list[tuple[ClientProxy, FitIns]]:
         self.round_started = time.monotonic()
+        self.connected = set(client_manager.all())
         if server_round == 1:
             client_manager.wait_for(self.config.num_clients, timeout=FIRST_ROUND_WAIT_S)
         available = client_manager.num_available()
@@ -103,10 +105,13 @@ class FedoraStrategy(Strategy):
                     self.record_name(proxy.cid, name)
 
     def record_name(self, cid: str, claimed: str) -> str:
-        """The name recorded for node ``cid``: the one it claims, unless another node claimed it first (then
-        ``node-<id>``, so two nodes never share one metrics column)."""
+        """The name recorded for node ``cid``: the one it claims, unless another connected node holds it (then
+        ``node-<id>``, so two nodes never share one metrics column). A restarted SuperNode comes back with a
+        new node id; its name passes to it once the old node is gone."""
         if cid in self.names:
             return self.names[cid]
+        if claimed and self.owners.get(claimed) not in (None, cid) and self.owners[claimed] not in self.connected:
+            self.names.pop(self.owners.pop(claimed), None)
         owner = self.owners.setdefault(claimed, cid) if claimed else None
         if owner == cid:
             self.names[cid] = claimed

@@ -112,10 +112,23 @@ def test_two_nodes_claiming_one_name_get_two_columns(tmp_path):
     actor, critic = initial_vectors(SPEC, 1)
     first, second = reply("client-000", actor, critic, 1.0), reply("client-000", actor + 1, critic, 2.0)
     second[0].cid = "other-node"
+    strategy.connected = {"client-000", "other-node"}  # both connected, as configure_fit saw them
     strategy.aggregate_fit(1, [first, second], [])
     row = strategy.server.recorder.rows[-1]
     assert row["clients_used"] == 2
     assert "policy_value/client-000" in row and row["policy_value/node-other-node"] == 2.0
+
+
+def test_a_restarted_supernode_keeps_its_name_once_its_old_node_is_gone(tmp_path):
+    strategy = make_strategy(tmp_path)
+    actor, critic = initial_vectors(SPEC, 1)
+    strategy.connected = {"client-000"}
+    strategy.aggregate_fit(1, [reply("client-000", actor, critic, 1.0)], [])
+    restarted = reply("client-000", actor, critic, 1.0)
+    restarted[0].cid = "new-node"
+    strategy.connected = {"new-node"}
+    strategy.aggregate_fit(2, [restarted], [])
+    assert "policy_value/client-000" in strategy.server.recorder.rows[-1]
 
 
 def test_a_reply_without_a_name_is_named_by_its_node(tmp_path):

@@ -28,7 +28,8 @@ def test_one_round_sends_only_two_vectors_and_scalars(tmp_path):
     fit_ins = FitIns(ndarrays_to_parameters([actor, critic]), {
         "experiment": to_json(config), "max-action": spec.max_action, "server-round": 1,
         "obs-dim": spec.obs_dim, "action-dim": spec.action_dim,
-        "actor-fingerprint": spec.actor_fingerprint(), "critic-fingerprint": spec.critic_fingerprint()})
+        "actor-fingerprint": spec.actor_fingerprint(), "critic-fingerprint": spec.critic_fingerprint(),
+        "run-key": "0" * 32})
     # What the server's and the SuperNode's processes set before they make or handle a message.
     TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 7, 1
     message = Message(content=fitins_to_recorddict(fit_ins, keep_input=True), dst_node_id=7, message_type="train")
