@@ -50,7 +50,7 @@ class StackedMLP:
                 weight, bias = weight.detach(), bias.detach()
             x = torch.baddbmm(bias, x, weight)
             if index < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm's backward needs its inputs, not its output
         return x
 
     def clone(self, requires_grad: bool = False) -> StackedMLP:
@@ -79,19 +79,21 @@ class StackedAdam:
         """One update of the members where ``members`` is True (all when None)."""
         beta1, beta2 = BETAS
         steps = self.steps + (1.0 if members is None else members.to(self.steps.dtype))
-        correction1 = (1 - beta1 ** steps).to(torch.float32).view(-1, 1, 1)  # in float64, as torch's Adam
+        # torch's Adam, p -= lr / c1 * m / (sqrt(v) / sqrt(c2) + eps), with c1, c2 per member (in float64)
+        step_size = (self.lr / (1 - beta1 ** steps)).to(torch.float32).view(-1, 1, 1)
         correction2_sqrt = (1 - beta2 ** steps).sqrt().to(torch.float32).view(-1, 1, 1)
         for parameter, (first, second) in zip(self.parameters, self.moments):
             gradient = parameter.grad
-            new_first = first.lerp(gradient, 1 - beta1)
-            new_second = second * beta2 + (1 - beta2) * gradient * gradient
-            update = (self.lr / correction1) * new_first / (new_second.sqrt() / correction2_sqrt + EPSILON)
-            if members is None:
-                first.copy_(new_first)
-                second.copy_(new_second)
-                parameter.sub_(update)
+            if members is None:  # in place: the moments and weights are read and written once each
+                first.lerp_(gradient, 1 - beta1)
+                second.mul_(beta2).addcmul_(gradient, gradient, value=1 - beta2)
+                denominator = second.sqrt().div_(correction2_sqrt).add_(EPSILON).div_(step_size)
+                parameter.addcdiv_(first, denominator, value=-1.0)
             else:
                 chosen = members.view(-1, 1, 1)
+                new_first = first.lerp(gradient, 1 - beta1)
+                new_second = second * beta2 + (1 - beta2) * gradient * gradient
+                update = step_size * new_first / (new_second.sqrt() / correction2_sqrt + EPSILON)
                 first.copy_(torch.where(chosen, new_first, first))
                 second.copy_(torch.where(chosen, new_second, second))
                 parameter.sub_(torch.where(chosen, update, torch.zeros_like(update)))
