@@ -97,6 +97,26 @@ def test_the_batched_engine_ends_round_one_with_the_flower_simulations_model(tmp
     assert flower["actor_fingerprint"] == batched["actor_fingerprint"]
 
 
+def test_a_resumed_batched_run_continues_every_client_exactly(tmp_path):
+    """Three rounds straight, against two rounds then a resume for the third: the same third round."""
+    common = ["--set", "engine=batched", "--set", "client_mix={expert: 2, random: 2}", "--set", "clients_per_round=3"]
+    _, straight = run_fedora(tmp_path / "straight", *common, "--set", "rounds=3")
+    _, interrupted = run_fedora(tmp_path / "interrupted", *common, "--set", "rounds=2")
+    config_file = interrupted / "config.yaml"
+    config_file.write_text(config_file.read_text().replace("rounds: 2", "rounds: 3"))
+    (interrupted / "summary.json").unlink()  # as if killed after round 2 of 3
+    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(interrupted)], cwd=REPO,
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    assert f"resuming {interrupted} after round 2" in resumed.stdout
+
+    def third_round(run_dir: Path) -> dict:
+        row = list(csv.DictReader((run_dir / "metrics.csv").open()))[2]
+        return {k: v for k, v in row.items() if k not in ("round_wall_s", "elapsed_s")}
+
+    assert third_round(straight) == third_round(interrupted)
+
+
 @pytest.mark.parametrize("algorithm", ["centralized", "individual"])
 def test_offline_baselines_run_without_federation(tmp_path, algorithm):
     _, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}", "--set", "rounds=1")
