@@ -63,7 +63,6 @@ class FedoraStrategy(Strategy):
     def configure_fit(self, server_round: int, parameters: Parameters,
                       client_manager: ClientManager) -> list[tuple[ClientProxy, FitIns]]:
         self.round_started = time.monotonic()
-        self.connected = set(client_manager.all())
         if server_round == 1:
             client_manager.wait_for(self.config.num_clients, timeout=FIRST_ROUND_WAIT_S)
         available = client_manager.num_available()
@@ -74,6 +73,7 @@ class FedoraStrategy(Strategy):
         if wanted < self.config.clients_per_round:
             log(WARNING, "round %d: only %d of %d clients available", self.absolute_round(server_round), available,
                 self.config.clients_per_round)
+        self.connected = set(client_manager.all())
         clients = self.sample(client_manager, wanted, self.absolute_round(server_round))
         fit_ins = FitIns(parameters, {**self.fit_config, "server-round": self.absolute_round(server_round)})
         self.sampled = [client.cid for client in clients]
