@@ -6,6 +6,8 @@
 #                                       flower-supernode --auth-supernode-private-key expects)
 #   OUT/public-keys/NAME.pub            its public key (OpenSSH format), what the SuperLink registers
 #                                       (flwr supernode register)
+#   OUT/superexec/NAME.secret           the secret that SuperNode's ClientApp runtime API requires of the
+#                                       flower-superexec running its ClientApp (--superexec-auth-secret-file)
 # Re-running keeps what exists (so it can add SuperNodes later); --renew-server reissues the
 # SuperLink certificate, e.g. after changing SUPERLINK_SANS.
 set -euo pipefail
@@ -64,7 +66,7 @@ for san in ${sans//,/ }; do
 done
 
 umask 077
-mkdir -p "$out_dir/supernodes" "$out_dir/public-keys"
+mkdir -p "$out_dir/supernodes" "$out_dir/public-keys" "$out_dir/superexec"
 work=$(mktemp -d "$out_dir/.make-certs.XXXXXX")
 trap 'rm -rf "$work"' EXIT
 
@@ -112,6 +114,11 @@ for name in "${names[@]}"; do
     fi
     key=$out_dir/supernodes/$name.key
     public_key=$out_dir/public-keys/$name.pub
+    secret=$out_dir/superexec/$name.secret
+    if [[ ! -s $secret ]]; then
+        (umask 077 && openssl rand -hex 32 | tr -d '\n' > "$secret")
+        echo "made SuperExec secret $secret"
+    fi
     if [[ -f $key && -f $public_key ]]; then
         continue
     fi

@@ -1,7 +1,9 @@
 # TLS and SuperNode authentication on top of compose.yml:
 #   docker compose -f compose.yml -f compose-tls.yml up -d
 # Certificates and keys come from deploy/make-certs.sh (default ./certs next to this file):
-#   ca.crt, superlink.crt, superlink.key, public-keys/client-NNN.pub, supernodes/client-NNN.key
+#   ca.crt, superlink.crt, superlink.key, public-keys/client-NNN.pub, supernodes/client-NNN.key,
+#   superexec/client-NNN.secret (what each SuperNode's runtime API requires of its ClientApp's SuperExec,
+#   so no other container on the federation network can pose as that ClientApp)
 # The SuperLink certificate must name every address SuperNodes dial: DNS:superlink (this compose
 # network) plus the host's public name or IP for SuperNodes on other machines.
 # A service's command in this file replaces the one in compose.yml, so each is given in full.
@@ -69,9 +71,11 @@ services:
       - --host=0.0.0.0
       - --port=9094
       - --node-config=dataset-path='/app/data/client_000.npz' client-name='client-000' state-dir='/app/state'
+      - --superexec-auth-secret-file=/app/certs/superexec.secret
     volumes:
       - ${FEDORA_CERTS:-./certs}/ca.crt:/app/certs/ca.crt:ro
       - ${FEDORA_CERTS:-./certs}/supernodes/client-000.key:/app/certs/supernode.key:ro
+      - ${FEDORA_CERTS:-./certs}/superexec/client-000.secret:/app/certs/superexec.secret:ro
     depends_on:
       register-supernodes:
         condition: service_completed_successfully
@@ -85,9 +89,27 @@ services:
       - --host=0.0.0.0
       - --port=9094
       - --node-config=dataset-path='/app/data/client_001.npz' client-name='client-001' state-dir='/app/state'
+      - --superexec-auth-secret-file=/app/certs/superexec.secret
     volumes:
       - ${FEDORA_CERTS:-./certs}/ca.crt:/app/certs/ca.crt:ro
       - ${FEDORA_CERTS:-./certs}/supernodes/client-001.key:/app/certs/supernode.key:ro
+      - ${FEDORA_CERTS:-./certs}/superexec/client-001.secret:/app/certs/superexec.secret:ro
     depends_on:
       register-supernodes:
         condition: service_completed_successfully
+
+  clientapp-1:
+    command:
+      - --insecure  # the runtime API of its SuperNode, on their private network; authenticated by the secret
+      - --runtime-api-address=supernode-1:9094
+      - --superexec-auth-secret-file=/app/certs/superexec.secret
+    volumes:
+      - ${FEDORA_CERTS:-./certs}/superexec/client-000.secret:/app/certs/superexec.secret:ro
+
+  clientapp-2:
+    command:
+      - --insecure  # the runtime API of its SuperNode, on their private network; authenticated by the secret
+      - --runtime-api-address=supernode-2:9094
+      - --superexec-auth-secret-file=/app/certs/superexec.secret
+    volumes:
+      - ${FEDORA_CERTS:-./certs}/superexec/client-001.secret:/app/certs/superexec.secret:ro

@@ -148,6 +148,13 @@ def test_compose_files_are_valid_and_wire_every_supernode_to_its_clientapp(files
         assert "--insecure" not in superlink
         for supernode in supernodes:
             assert "--auth-supernode-private-key=/app/certs/supernode.key" in argv(services[supernode])
+            # the runtime API listens on the shared network too: only a SuperExec with the pair's secret may use it
+            clientapp = services[supernode.replace("supernode-", "clientapp-")]
+            secrets = []
+            for service in (services[supernode], clientapp):
+                assert "--superexec-auth-secret-file=/app/certs/superexec.secret" in argv(service)
+                secrets.append({v["target"]: v["source"] for v in service["volumes"]}["/app/certs/superexec.secret"])
+            assert secrets[0] == secrets[1]
             assert services[supernode]["depends_on"]["register-supernodes"]["condition"] == \
                 "service_completed_successfully"
         assert argv(services["register-supernodes"])[:2] == ["bash", "/app/src/deploy/register-supernodes.sh"]
