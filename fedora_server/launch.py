@@ -12,6 +12,8 @@ apps run in this Python environment.
 
 from __future__ import annotations
 
+import datetime
+import ipaddress
 import os
 import signal
 import socket
@@ -23,6 +25,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
 
 from common.data.partitions import client_dataset_path, client_name
 from common.files import write_json
@@ -194,16 +201,46 @@ def flower_env(flwr_home: Path) -> dict[str, str]:
     return env
 
 
-def write_connection(flwr_home: Path, port: int, num_supernodes: int | None, cpus_per_client: int) -> None:
+def make_loopback_certificates(directory: Path) -> Path:
+    """A CA and a 127.0.0.1 server certificate for one launch's SuperLink, readable by this user only; returns
+    the directory (ca.crt, superlink.crt, superlink.key). Flower's open-source SuperLink authenticates no
+    Control API user, so TLS is what keeps other local users from talking to it without the CA."""
+    directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    now = datetime.datetime.now(datetime.timezone.utc)
+    ca_key, server_key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fedora run CA")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(now)
+          .not_valid_after(now + datetime.timedelta(days=7))
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True).sign(ca_key, hashes.SHA256()))
+    server = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")]))
+              .issuer_name(ca_name).public_key(server_key.public_key()).serial_number(x509.random_serial_number())
+              .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=7))
+              .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
+                                                          x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                             critical=False)
+              .sign(ca_key, hashes.SHA256()))
+    key_bytes = server_key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                         serialization.NoEncryption())
+    for name, payload in (("ca.crt", ca.public_bytes(serialization.Encoding.PEM)),
+                          ("superlink.crt", server.public_bytes(serialization.Encoding.PEM)),
+                          ("superlink.key", key_bytes)):
+        path = directory / name
+        path.touch(mode=0o600)
+        path.write_bytes(payload)
+    return directory
+
+
+def write_connection(federation: Federation, num_supernodes: int | None, cpus_per_client: int) -> None:
     """The SuperLink connection `flwr run` uses (Flower keeps connections in $FLWR_HOME/config.toml)."""
     lines = ['[superlink]', 'default = "fedora"', '', '[superlink.fedora]',
-             f'address = "127.0.0.1:{port}"', 'insecure = true']
+             f'address = "127.0.0.1:{federation.port}"', f'root-certificates = "{federation.tls / "ca.crt"}"']
     if num_supernodes is not None:
         lines += [f"options.num-supernodes = {num_supernodes}",
                   f"options.backend.client-resources.num-cpus = {cpus_per_client}",
                   "options.backend.client-resources.num-gpus = 0.0"]
-    flwr_home.mkdir(parents=True, exist_ok=True)
-    (flwr_home / "config.toml").write_text("\n".join(lines) + "\n")
+    federation.flwr_home.mkdir(parents=True, exist_ok=True)
+    (federation.flwr_home / "config.toml").write_text("\n".join(lines) + "\n")
 
 
 @dataclass(frozen=True)
@@ -212,23 +249,28 @@ class Federation:
 
     port: int
     flwr_home: Path
+    tls: Path  # this launch's CA and SuperLink certificate (make_loopback_certificates)
 
 
 @contextmanager
 def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool,
               extra_args: list[str] | None = None) -> Iterator[tuple[Federation, subprocess.Popen]]:
     port = free_port()
-    command = [str(BIN / "flower-superlink"), "--insecure", "--disable-runtime-dependency-installation",
-               "--host", "127.0.0.1", "--port", str(port), *(extra_args or [])]
+    tls = make_loopback_certificates(flwr_home / "tls")
+    command = [str(BIN / "flower-superlink"), "--ssl-ca-certfile", str(tls / "ca.crt"),
+               "--ssl-certfile", str(tls / "superlink.crt"), "--ssl-keyfile", str(tls / "superlink.key"),
+               "--disable-runtime-dependency-installation", "--host", "127.0.0.1", "--port", str(port),
+               *(extra_args or [])]
     if simulation:
         command.append("--simulation")
     process = group.start("superlink", command, flower_env(flwr_home))
     wait_for_port(port, process)
-    yield Federation(port, flwr_home), process
+    yield Federation(port, flwr_home, tls), process
 
 
 def start_supernode(group: ProcessGroup, federation: Federation, index: int, node_config: str) -> subprocess.Popen:
-    command = [str(BIN / "flower-supernode"), "--insecure", "--superlink", f"127.0.0.1:{federation.port}",
+    command = [str(BIN / "flower-supernode"), "--root-certificates", str(federation.tls / "ca.crt"),
+               "--superlink", f"127.0.0.1:{federation.port}",
                "--host", "127.0.0.1", "--port", str(free_port()), "--node-config", node_config]
     return group.start(f"supernode-{index:03d}", command, flower_env(federation.flwr_home))
 
@@ -314,12 +356,12 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
     try:
         with superlink(group, flwr_home, simulation=not processes) as (federation, _):
             if processes:
-                write_connection(flwr_home, federation.port, None, 1)
+                write_connection(federation, None, 1)
                 for index in range(config.num_clients):
                     start_supernode(group, federation, index,
                                     node_config_for(config, partition, index, run_dir / "client-state"))
             else:
-                write_connection(flwr_home, federation.port, config.num_clients,
+                write_connection(federation, config.num_clients,
                                  max(1, (os.cpu_count() or 1) // config.parallel_clients))
             app = write_flower_app(flwr_home)
             runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -64,7 +65,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     group = ProcessGroup(run_dir)
     try:
         with superlink(group, run_dir / ".flwr", simulation=False) as (federation, _):
-            write_connection(federation.flwr_home, federation.port, None, 1)
+            write_connection(federation, None, 1)
             nodes = [start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
                      for i in range(config.num_clients)]
             app = write_flower_app(federation.flwr_home)
@@ -149,3 +150,32 @@ def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
         if fedora.poll() is None:
             fedora.kill()
             fedora.wait()
+
+
+def test_the_local_superlink_speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path):
+    config = tiny_config(tmp_path, rounds=200, clients=2)
+    ensure_partition(config, progress=lambda _: None)
+    yaml_path = write_resolved_config(tmp_path, config)
+    fedora = subprocess.Popen([sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path)], cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
+        run_dir = next((tmp_path / "runs").glob("*"))
+        wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+        tls = run_dir / ".flwr" / "tls"
+        assert tls.stat().st_mode & 0o777 == 0o700
+        assert all(path.stat().st_mode & 0o777 == 0o600 for path in tls.iterdir())
+        address = tomllib.loads((run_dir / ".flwr" / "config.toml").read_text())["superlink"]["fedora"]["address"]
+
+        def list_runs(home: Path, connection: str) -> subprocess.CompletedProcess:
+            home.mkdir()
+            (home / "config.toml").write_text(f'[superlink]\ndefault = "probe"\n\n[superlink.probe]\n'
+                                              f'address = "{address}"\n{connection}\n')
+            return subprocess.run([str(Path(sys.executable).parent / "flwr"), "ls"], capture_output=True, text=True,
+                                  timeout=60, env=dict(os.environ, FLWR_HOME=str(home)))
+
+        assert list_runs(tmp_path / "insecure", "insecure = true").returncode != 0
+        assert list_runs(tmp_path / "with-ca", f'root-certificates = "{tls / "ca.crt"}"').returncode == 0
+    finally:
+        fedora.terminate()
+        fedora.wait(timeout=120)
