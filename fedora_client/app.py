@@ -1,16 +1,20 @@
 """Flower ClientApp: one FEDORA client holding its private dataset.
 
-The client learns everything about the experiment from the server's fit config;
-from its SuperNode it takes only where its data lives (``node_config``):
-``dataset-path`` (an ``.npz`` file) or ``partition-id`` (simulation: an index
-into the server's partition directory), plus ``client-name`` and optionally
-``state-dir`` (a directory on the client's own disk that keeps its FEDORA
-state across SuperNode restarts).
+The client learns the experiment (the algorithm and its hyper-parameters) from the server's fit
+config, and everything about its own host from its SuperNode's ``node_config``, or else from its
+environment; never from the server:
+
+* ``dataset-path``: its ``.npz`` file; or ``partition-id`` (simulation) with ``partition-dir`` /
+  ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host;
+* ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run);
+* ``device`` / ``$FEDORA_DEVICE`` (cpu, cuda or auto; default cpu) and ``torch-threads`` /
+  ``$FEDORA_TORCH_THREADS`` (default 1).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import re
 from pathlib import Path
 
@@ -30,7 +34,6 @@ from common.runs.config import (
     from_json,
     local_steps,
     objective,
-    partition_dir,
 )
 from common.seeds import client_seed
 
@@ -53,7 +56,7 @@ class FedoraClient(NumPyClient):
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
         experiment = from_json(str(config["experiment"]))
-        source = self.dataset_path(experiment)
+        source = self.dataset_path()
         dataset = load_npz(source)
         check_matches_model(dataset, int(config["obs-dim"]), int(config["action-dim"]), str(source))
         run_key = str(config.get("run-key", ""))
@@ -69,17 +72,26 @@ class FedoraClient(NumPyClient):
         self.save_learner(learner, run_key)
         return ClientReport(self.name, len(dataset), update, *expected).to_wire()
 
-    def dataset_path(self, experiment: ExperimentConfig) -> Path:
+    def host_setting(self, key: str, default: str) -> str:
+        """A setting of this client's host: its node config, else ``$FEDORA_<KEY>``, else ``default``."""
+        value = self.node_config.get(key) or os.environ.get("FEDORA_" + key.upper().replace("-", "_"))
+        return str(value) if value else default
+
+    def dataset_path(self) -> Path:
         if self.node_config.get("dataset-path"):
             return Path(str(self.node_config["dataset-path"])).expanduser()
-        return client_dataset_path(partition_dir(experiment), int(self.node_config["partition-id"]))
+        directory = self.host_setting("partition-dir", "")
+        if not directory or "partition-id" not in self.node_config:
+            raise ValueError(f"{self.name}: the node config names no dataset-path, nor a partition-id with a "
+                             "partition-dir (or $FEDORA_PARTITION_DIR)")
+        return client_dataset_path(Path(directory).expanduser(), int(self.node_config["partition-id"]))
 
     def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float,
                         run_key: str) -> LocalLearner:
-        torch.set_num_threads(experiment.torch_threads)
+        torch.set_num_threads(int(self.host_setting("torch-threads", "1")))
         spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
         learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
-                               training_device(experiment.device), client_seed(experiment.seed, self.name))
+                               training_device(self.host_setting("device", "cpu")), client_seed(experiment.seed, self.name))
         saved = self.saved_state(run_key)
         if saved is not None:
             learner.load_state_bytes(saved)

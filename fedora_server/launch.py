@@ -195,10 +195,18 @@ def is_alive(pid: int) -> bool:
     return state != "Z"
 
 
-def flower_env(flwr_home: Path) -> dict[str, str]:
-    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1")
+def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a launch's processes; ``host`` adds the clients' host settings (FEDORA_*)."""
+    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1", **(host or {}))
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
     return env
+
+
+def host_settings(config: ExperimentConfig, partition: Path) -> dict[str, str]:
+    """What this host tells the ClientApps it runs: the device, threads and data the launcher's config names
+    (a ClientApp takes them from its node config or environment, never from the server's config)."""
+    return {"FEDORA_DEVICE": config.device, "FEDORA_TORCH_THREADS": str(config.torch_threads),
+            "FEDORA_PARTITION_DIR": str(partition)}
 
 
 def make_loopback_certificates(directory: Path) -> Path:
@@ -250,11 +258,12 @@ class Federation:
     port: int
     flwr_home: Path
     tls: Path  # this launch's CA and SuperLink certificate (make_loopback_certificates)
+    env: dict[str, str]  # the environment its processes run with
 
 
 @contextmanager
-def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool,
-              extra_args: list[str] | None = None) -> Iterator[tuple[Federation, subprocess.Popen]]:
+def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool, extra_args: list[str] | None = None,
+              host: dict[str, str] | None = None) -> Iterator[tuple[Federation, subprocess.Popen]]:
     port = free_port()
     tls = make_loopback_certificates(flwr_home / "tls")
     command = [str(BIN / "flower-superlink"), "--ssl-ca-certfile", str(tls / "ca.crt"),
@@ -263,16 +272,17 @@ def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool,
                *(extra_args or [])]
     if simulation:
         command.append("--simulation")
-    process = group.start("superlink", command, flower_env(flwr_home))
+    env = flower_env(flwr_home, host)
+    process = group.start("superlink", command, env)
     wait_for_port(port, process)
-    yield Federation(port, flwr_home, tls), process
+    yield Federation(port, flwr_home, tls, env), process
 
 
 def start_supernode(group: ProcessGroup, federation: Federation, index: int, node_config: str) -> subprocess.Popen:
     command = [str(BIN / "flower-supernode"), "--root-certificates", str(federation.tls / "ca.crt"),
                "--superlink", f"127.0.0.1:{federation.port}",
                "--host", "127.0.0.1", "--port", str(free_port()), "--node-config", node_config]
-    return group.start(f"supernode-{index:03d}", command, flower_env(federation.flwr_home))
+    return group.start(f"supernode-{index:03d}", command, federation.env)
 
 
 def node_config_for(config: ExperimentConfig, partition: Path, index: int, state_dir: Path) -> str:
@@ -354,7 +364,8 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
     group = ProcessGroup(log_dir, env_marker=f"FLWR_HOME={flwr_home}")
     group.start_reaper()
     try:
-        with superlink(group, flwr_home, simulation=not processes) as (federation, _):
+        with superlink(group, flwr_home, simulation=not processes, host=host_settings(config, partition)) as \
+                (federation, _):
             if processes:
                 write_connection(federation, None, 1)
                 for index in range(config.num_clients):
@@ -366,7 +377,7 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
             app = write_flower_app(flwr_home)
             runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
                                                                     "run-dir": str(run_dir)}),
-                                 flower_env(flwr_home), stream_output=True)
+                                 federation.env, stream_output=True)
             return stream_until_done(runner, run_dir, timeout_s)
     finally:
         group.stop_all()

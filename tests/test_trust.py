@@ -285,11 +285,11 @@ def test_two_first_use_builds_of_one_partition_both_succeed(tmp_path):
 
 # --- client state is scoped to its run ------------------------------------------------------------------
 
-def client_round(tmp_path: Path, run_key: str, state: RecordDict) -> int:
+def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settings: str) -> int:
     """One real ClientApp message; returns the rounds the client's saved state has done."""
     config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=200",
                                 "client_mix={expert: 1}", "hidden_sizes=8,8", "batch_size=64",
-                                f"data_dir={tmp_path / 'data'}"])
+                                f"data_dir={tmp_path / 'data'}", *server_settings])
     partition = ensure_partition(config, progress=lambda _: None)
     spec = ModelSpec(3, 1, 2.0, (8, 8))
     fit_ins = FitIns(ndarrays_to_parameters(list(initial_vectors(spec, 0))), {
@@ -306,6 +306,15 @@ def client_round(tmp_path: Path, run_key: str, state: RecordDict) -> int:
     assert len(parameters_to_ndarrays(recorddict_to_fitres(answer.content, keep_input=True).parameters)) == 2
     saved = torch.load(tmp_path / "state" / run_key / "site-a.pt", weights_only=True)
     return int(saved["rounds_done"])
+
+
+def test_a_cpu_client_trains_when_the_servers_config_says_cuda(tmp_path, monkeypatch):
+    if torch.cuda.is_available():
+        pytest.skip("this host has CUDA")
+    monkeypatch.delenv("FEDORA_DEVICE", raising=False)
+    monkeypatch.delenv("FEDORA_TORCH_THREADS", raising=False)
+    assert client_round(tmp_path, "c" * 32, RecordDict(), "device=cuda", "torch_threads=7") == 1
+    assert torch.get_num_threads() == 1  # the host's default, not the server's 7
 
 
 def test_a_new_run_on_the_same_state_dir_starts_clean_and_a_resumed_one_continues(tmp_path):
