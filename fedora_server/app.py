@@ -16,7 +16,13 @@ from flwr.common import Context
 from flwr.common.logger import log
 from flwr.server import ServerApp, ServerAppComponents, ServerConfig
 
-from common.runs.config import ConfigError, ExperimentConfig, load_config
+from common.runs.config import (
+    ConfigError,
+    ExperimentConfig,
+    load_config,
+    run_config_defaults,
+    run_config_overrides,
+)
 from common.runs.recorder import write_resolved_config
 from common.runs.rundir import new_run_dir
 from common.runs.server import FederatedServer
@@ -24,9 +30,14 @@ from fedora_server.strategy import FedoraStrategy
 
 
 def experiment_from_run_config(run_config: dict) -> ExperimentConfig:
+    """config-file (or the embedded default), then every experiment key set in the run config, then the
+    ';'-joined ``overrides``: validated by the same code as YAML and ``--set``."""
     config_file = str(run_config.get("config-file", "") or "") or None
+    unknown = sorted(set(run_config) - set(run_config_defaults()) - {"config-file", "overrides", "run-dir"})
+    if unknown:
+        raise ConfigError(f"run config: unknown key(s) {', '.join(unknown)}")
     overrides = [item for item in str(run_config.get("overrides", "") or "").split(";") if item.strip()]
-    return load_config(config_file, overrides)
+    return load_config(config_file, [*run_config_overrides(run_config), *overrides])
 
 
 def server_fn(context: Context) -> ServerAppComponents:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 import os
 import signal
 import socket
@@ -33,11 +34,11 @@ from cryptography.x509.oid import NameOID
 
 from common.data.partitions import client_dataset_path, client_name
 from common.files import write_json
-from common.runs.config import ExperimentConfig
+from common.runs.config import ExperimentConfig, run_config_defaults
 
 APP_NAME = "fedora-app"  # the Flower App `flwr run` submits; its components come from this installed package
 # The app's run-config keys and defaults, as pyproject's [tool.flwr.app.config] declares them.
-RUN_CONFIG_DEFAULTS = {"config-file": "", "overrides": "", "run-dir": ""}
+RUN_CONFIG_DEFAULTS = {"config-file": "", "overrides": "", "run-dir": "", **run_config_defaults()}
 BIN = Path(sys.executable).parent
 STOP_GRACE_S = 10.0
 
@@ -302,7 +303,7 @@ def write_flower_app(directory: Path) -> Path:
         package_version = version("fedora-flower")
     except PackageNotFoundError:  # run from a source tree that was never installed
         package_version = "0.0.0"
-    run_config = "\n".join(f'{key} = "{value}"' for key, value in RUN_CONFIG_DEFAULTS.items())
+    run_config = "\n".join(f"{key} = {toml_value(value)}" for key, value in RUN_CONFIG_DEFAULTS.items())
     app = directory / APP_NAME
     app.mkdir(parents=True, exist_ok=True)
     (app / "pyproject.toml").write_text(f"""[build-system]
@@ -325,6 +326,14 @@ clientapp = "fedora_client.app:app"
 {run_config}
 """)
     return app
+
+
+def toml_value(value: bool | int | float | str) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return json.dumps(value)  # a TOML basic string is a JSON string
 
 
 def flwr_run_command(app: Path, run_config: dict[str, str]) -> list[str]:

@@ -75,3 +75,30 @@ def test_json_round_trip_keeps_client_order():
     config = load_config(None, ["client_mix={random: 1, expert: 2}"])
     again = from_json(to_json(config))
     assert again == config and list(again.client_mix) == ["random", "expert"]
+
+
+def test_every_field_is_a_flower_run_config_key_declared_in_pyproject():
+    import tomllib
+    from pathlib import Path
+
+    from fedora_server.launch import RUN_CONFIG_DEFAULTS
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
+    assert pyproject["tool"]["flwr"]["app"]["config"] == RUN_CONFIG_DEFAULTS
+
+
+def test_run_config_keys_override_the_config_file_like_set(tmp_path):
+    from fedora_server.app import experiment_from_run_config
+    from fedora_server.launch import RUN_CONFIG_DEFAULTS
+
+    config_file = tmp_path / "c.yaml"
+    config_file.write_text("task: pendulum\nclient_mix: {expert: 2}\nrounds: 30\nseed: 4\n")
+    run_config = {**RUN_CONFIG_DEFAULTS, "config-file": str(config_file), "rounds": 2, "hidden-sizes": "32,32",
+                  "value-guard": True}
+    config = experiment_from_run_config(run_config)
+    assert (config.rounds, config.seed, config.hidden_sizes, config.value_guard) == (2, 4, (32, 32), True)
+    assert config.task == "pendulum"  # a key left at its default keeps the file's value
+    with pytest.raises(ConfigError, match="field 'rounds'"):
+        experiment_from_run_config({**RUN_CONFIG_DEFAULTS, "rounds": -1})
+    with pytest.raises(ConfigError, match="unknown key"):
+        experiment_from_run_config({**RUN_CONFIG_DEFAULTS, "roundz": 3})

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -145,3 +146,40 @@ def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path
     manifest = json.loads((next((tmp_path / "data" / "hopper").glob("*")) / "manifest.json").read_text())
     assert [c["level"] for c in manifest["clients"]] == ["expert", "medium"]
     assert (tmp_path / "minari/fedora/hopper/expert-v0/data/metadata.json").is_file()
+
+
+def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
+    """The Flower way: `flwr run <app> --run-config "rounds=2 ..."` against a SuperLink of the test's own."""
+    from common.runs.config import load_config
+    from common.runs.datasets import ensure_partition
+    from fedora_server.launch import (
+        ProcessGroup,
+        host_settings,
+        superlink,
+        write_connection,
+    )
+
+    config = load_config(None, [*TINY, f"data_dir={tmp_path / 'data'}"])
+    partition = ensure_partition(config, progress=lambda _: None)
+    flwr_home = tmp_path / ".flwr"
+    keys = {"task": "'pendulum'", "rounds": "2", "local-epochs": "1", "transitions-per-client": "300",
+            "client-mix": "'{expert: 1, random: 1}'", "hidden-sizes": "'32,32'", "batch-size": "64",
+            "eval-episodes": "2", "final-eval-episodes": "2", "data-dir": f"'{tmp_path / 'data'}'",
+            "output-dir": f"'{tmp_path / 'runs'}'"}
+    group = ProcessGroup(tmp_path, env_marker=f"FLWR_HOME={flwr_home}")
+    try:
+        with superlink(group, flwr_home, simulation=True, host=host_settings(config, partition)) as (federation, _):
+            write_connection(federation, config.num_clients, 1)
+            submit = subprocess.run([str(Path(sys.executable).parent / "flwr"), "run", str(REPO), "fedora",
+                                     "--run-config", " ".join(f"{k}={v}" for k, v in keys.items())],
+                                    capture_output=True, text=True, timeout=120, env=federation.env)
+            assert submit.returncode == 0, submit.stdout[-2000:] + submit.stderr[-2000:]
+            deadline = time.monotonic() + 240
+            while not list((tmp_path / "runs").glob("*/summary.json")) and time.monotonic() < deadline:
+                time.sleep(1)
+            (summary_file,) = (tmp_path / "runs").glob("*/summary.json")
+            summary = json.loads(summary_file.read_text())
+            assert summary["rounds"] == 2 and summary["task"] == "pendulum" and summary["status"] == "finished"
+            check_run_dir(summary_file.parent, rounds=2)
+    finally:
+        group.stop_all()

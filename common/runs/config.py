@@ -374,3 +374,33 @@ def config_path(name: str | Path) -> Path:
         return packaged
     available = ", ".join(sorted(p.stem for p in PACKAGED_CONFIGS.glob("*.yaml")))
     raise ConfigError(f"{name}: no such config file (packaged configs: {available})")
+
+
+# --- Flower run config: every field as a kebab-case key (`flwr run . --run-config "rounds=2 seed=1"`) ---
+
+RunConfigValue = bool | int | float | str
+
+
+def run_config_defaults() -> dict[str, RunConfigValue]:
+    """Each field's default as a Flower run-config value (scalars only: a preset switch left to the algorithm
+    is "", client_mix a YAML mapping, hidden_sizes "256,256"); pyproject's [tool.flwr.app.config] declares
+    exactly these, beside config-file, overrides and run-dir."""
+    return {name.replace("_", "-"): _run_config_value(value) for name, value in to_dict(ExperimentConfig()).items()}
+
+
+def _run_config_value(value: Any) -> RunConfigValue:
+    if value is None:
+        return ""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {v}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return ",".join(str(v) for v in value)
+    return value
+
+
+def run_config_overrides(run_config: dict[str, Any]) -> list[str]:
+    """``key=value`` overrides for the run-config keys that differ from their declared default (Flower hands
+    the app every key, set or not), in the form ``load_config`` takes."""
+    defaults = run_config_defaults()
+    return [f"{key}={value}" for key, value in run_config.items()
+            if key in defaults and value != defaults[key] and not (value == "" and defaults[key] == "")]
