@@ -21,7 +21,7 @@ from common.algorithm.networks import Actor
 from common.algorithm.report import METRIC_FIELDS, ClientReport
 from common.files import atomic_open, write_json, write_with
 from common.runs.config import ExperimentConfig, to_yaml
-from common.tasks.base import EpisodeStats, normalized_score
+from common.tasks.base import LEVEL_COLOURS, EpisodeStats, normalized_score
 
 matplotlib.use("Agg")  # files only, never a window
 
@@ -169,16 +169,36 @@ class RunRecorder:
         self._save_figure(figure, "server_return.png")
 
         names = sorted({key.split("/", 1)[1] for r in self.rows for key in r if key.startswith("actor_weight/")})
-        figure, axis = plt.subplots(figsize=(6, 4))
-        for name in names:
-            points = [(r["round"], r[f"actor_weight/{name}"]) for r in self.rows if f"actor_weight/{name}" in r]
-            label = f"{name} [{self.client_levels[name]}]" if name in self.client_levels else name
-            axis.plot(*zip(*points), marker=".", label=label)
-        axis.set(xlabel="round", ylabel="actor weight $w_i$", title="client weights per round")
-        axis.grid(alpha=0.3)
+        figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for axis, field, label in ((axes[0], "actor_weight", "actor weight $w_i$"),
+                                   (axes[1], "local_decay", "local-loss weight (decay)")):
+            self._plot_by_level(axis, names, field)
+            axis.set(xlabel="round", ylabel=label)
+            axis.grid(alpha=0.3)
+        axes[0].set_title("client weights by behaviour level (mean, band: min-max)")
+        axes[1].set_title("local decay by behaviour level")
         if names:
-            axis.legend(fontsize="x-small", ncol=2)
+            axes[0].legend(fontsize="small")
         self._save_figure(figure, "client_weights.png")
+
+    def _plot_by_level(self, axis: Any, names: list[str], field: str) -> None:
+        """One line per behaviour level (the mean over that level's clients in each round) with a min-max band;
+        clients of unknown level form one group."""
+        groups: dict[str, list[str]] = {}
+        for name in names:
+            groups.setdefault(self.client_levels.get(name, "clients"), []).append(name)
+        for level, members in groups.items():
+            rounds, means, lows, highs = [], [], [], []
+            for row in self.rows:
+                values = [row[f"{field}/{name}"] for name in members if f"{field}/{name}" in row]
+                if values:
+                    rounds.append(row["round"])
+                    means.append(float(np.mean(values)))
+                    lows.append(min(values))
+                    highs.append(max(values))
+            colour = LEVEL_COLOURS.get(level)
+            axis.plot(rounds, means, color=colour, label=f"{level} ({len(members)} clients)")
+            axis.fill_between(rounds, lows, highs, color=colour, alpha=0.2, linewidth=0)
 
     def _save_figure(self, figure: Any, name: str) -> None:
         figure.tight_layout()

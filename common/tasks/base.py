@@ -29,6 +29,13 @@ BatchPolicy = Callable[[np.ndarray, list[int]], np.ndarray]
 # one observation -> one action (behaviour policies, exported policies, plots)
 Policy = Callable[[np.ndarray], np.ndarray]
 REFERENCE_SEED = 10_000  # episodes that measure the reference returns
+# One colour per behaviour level in every figure of the project (clients' weights, trajectories, reports).
+LEVEL_COLOURS = {"expert": "tab:green", "medium": "tab:orange", "medium-replay": "tab:purple", "random": "tab:gray",
+                 "degraded": "tab:orange", "collides": "tab:red", "fixed-avoid": "tab:orange",
+                 "partial-avoid": "tab:purple"}
+# ... and one per algorithm (none shared with a level).
+ALGORITHM_COLOURS = {"fedora": "tab:blue", "fed-a": "tab:brown", "fed-ac": "tab:pink", "fed-ac-prox": "tab:olive",
+                     "hdafl": "tab:cyan", "centralized": "black", "individual": "gold"}
 
 
 class TaskError(ValueError):

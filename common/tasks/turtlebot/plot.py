@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.files import write_with  # noqa: E402
-from common.tasks.base import Policy  # noqa: E402
+from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy  # noqa: E402
 from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour  # noqa: E402
 from common.tasks.turtlebot.env import (  # noqa: E402
     GOAL_THRESHOLD,
@@ -74,7 +74,8 @@ def plot_trajectories(
         positions, info = rollout(scene, policy)
         outcome = "goal" if info["is_success"] else "collision" if info["is_collision"] else \
             "out of bounds" if info["out_of_bounds"] else "time-out"
-        (line,) = axes.plot(positions[:, 0], positions[:, 1], lw=1.8, label=f"{name} ({outcome})")
+        (line,) = axes.plot(positions[:, 0], positions[:, 1], lw=1.8, label=f"{name} ({outcome})",
+                            **line_style(name))
         axes.plot(*positions[-1], marker="x" if outcome != "goal" else "o", ms=8, color=line.get_color())
     axes.set_xlim(x_min - 0.1, x_max + 0.1)
     axes.set_ylim(y_min - 0.1, y_max + 0.1)
@@ -87,6 +88,14 @@ def plot_trajectories(
         write_with(path, lambda stream: figure.savefig(stream, format="png", dpi=120, bbox_inches="tight"))
     finally:
         plt.close(figure)
+
+
+def line_style(label: str) -> dict[str, str]:
+    """Behaviours dashed in their level's colour; learned policies solid in their algorithm's."""
+    if label.startswith("behaviour: "):
+        return {"color": LEVEL_COLOURS.get(label.removeprefix("behaviour: "), "grey"), "ls": "--"}
+    algorithm = label.removeprefix("learned: ").split(" ")[0]
+    return {"color": ALGORITHM_COLOURS.get(algorithm, "tab:blue"), "ls": "-"}
 
 
 # The scene of the run-end figure, as in the paper's: the obstacle sits on the way to the goal.
