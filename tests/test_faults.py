@@ -10,6 +10,8 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -130,8 +132,9 @@ def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tm
     print(f"resume took {time.monotonic() - started:.1f} s for {5 - completed} rounds")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGKILL], ids=["SIGHUP", "SIGKILL"])
-def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
+@contextmanager
+def a_long_federation(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Path]]:
+    """`fedora run` of a 200-round federation in its own session, once round 1 is recorded; stopped after."""
     config = tiny_config(tmp_path, rounds=200, clients=2)
     ensure_partition(config, progress=lambda _: None)
     yaml_path = write_resolved_config(tmp_path, config)
@@ -141,27 +144,25 @@ def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
         wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
         run_dir = next((tmp_path / "runs").glob("*"))
         wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+        yield fedora, run_dir
+    finally:
+        if fedora.poll() is None:
+            fedora.terminate()
+            fedora.wait(timeout=120)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGKILL], ids=["SIGHUP", "SIGKILL"])
+def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
+    with a_long_federation(tmp_path) as (fedora, run_dir):
         marker = f"FLWR_HOME={run_dir / '.flwr'}".encode() + b"\0"
         assert len(marked_processes(marker)) >= 3  # SuperLink, flwr run, the simulation and Ray's
         os.kill(fedora.pid, sig)
         fedora.wait(timeout=60)
         wait_until(lambda: not marked_processes(marker), 60, "every process of the run to stop")
-    finally:
-        if fedora.poll() is None:
-            fedora.kill()
-            fedora.wait()
 
 
 def test_the_local_superlink_speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path):
-    config = tiny_config(tmp_path, rounds=200, clients=2)
-    ensure_partition(config, progress=lambda _: None)
-    yaml_path = write_resolved_config(tmp_path, config)
-    fedora = subprocess.Popen([sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path)], cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
-        run_dir = next((tmp_path / "runs").glob("*"))
-        wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+    with a_long_federation(tmp_path) as (_, run_dir):
         tls = run_dir / ".flwr" / "tls"
         assert tls.stat().st_mode & 0o777 == 0o700
         assert all(path.stat().st_mode & 0o777 == 0o600 for path in tls.iterdir())
@@ -176,6 +177,3 @@ def test_the_local_superlink_speaks_only_tls_with_a_ca_only_its_user_can_read(tm
 
         assert list_runs(tmp_path / "insecure", "insecure = true").returncode != 0
         assert list_runs(tmp_path / "with-ca", f'root-certificates = "{tls / "ca.crt"}"').returncode == 0
-    finally:
-        fedora.terminate()
-        fedora.wait(timeout=120)
