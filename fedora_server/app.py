@@ -9,6 +9,7 @@ holds a checkpoint, the run resumes after its last completed round.
 
 from __future__ import annotations
 
+import logging
 from logging import INFO
 from pathlib import Path
 
@@ -40,7 +41,18 @@ def experiment_from_run_config(run_config: dict) -> ExperimentConfig:
     return load_config(config_file, [*run_config_overrides(run_config), *overrides])
 
 
+def show_server_warnings() -> None:
+    """The server's own log (common/runs: dropped replies, uneven weights) through Flower's log handlers."""
+    server_log = logging.getLogger("fedora")
+    if not server_log.handlers:
+        for handler in logging.getLogger("flwr").handlers:
+            server_log.addHandler(handler)
+        server_log.setLevel(logging.INFO)
+        server_log.propagate = False
+
+
 def server_fn(context: Context) -> ServerAppComponents:
+    show_server_warnings()
     config = experiment_from_run_config(dict(context.run_config))
     if not config.federated:
         raise ConfigError(f"algorithm {config.algorithm!r} does not federate; run it with `fedora run` (no Flower)")

@@ -48,6 +48,7 @@ from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
 from common.tasks.mujoco import levels as mujoco_levels
 from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS
+from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
 
 FEDERATION_TIMEOUT_S = 6 * 3600
@@ -87,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", metavar="RUN_DIR", type=Path,
                      help="continue an interrupted federated run from its last checkpoint, with its own config")
     run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
+    run.add_argument("--verbose", action="store_true",
+                     help="show Flower's and Ray's own logs too (always kept in RUN_DIR/logs/flower.log)")
 
     bench = commands.add_parser(
         "bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets, batch 256, |D_i| 5000)")
@@ -133,22 +136,26 @@ def run_command(args: argparse.Namespace) -> int:
         run_dir = new_run_dir(config)
         config_file = write_resolved_config(run_dir, config)
     print(f"run directory: {run_dir}", flush=True)
-    partition = ensure_partition(config)
+    partition = ensure_partition(config, progress=dataset_progress())
     check_partition(config, partition)
     reference_returns(config)
-    if not config.federated:
-        run_offline_baseline(config, run_dir, partition)
-        return print_summary(config, run_dir)
-    if config.engine == "batched":
-        if args.processes:
-            raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
-        run_batched_federation(config, run_dir, partition)
-        return print_summary(config, run_dir)
-    status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout)
-    if not (run_dir / "summary.json").is_file():
-        print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
-              file=sys.stderr)
-        return status or 1
+    console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", args.verbose)
+    try:
+        if not config.federated:
+            run_offline_baseline(config, run_dir, partition, progress=console.line)
+        elif config.engine == "batched":
+            if args.processes:
+                raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
+            run_batched_federation(config, run_dir, partition, progress=console.line)
+        else:
+            status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout,
+                                    console.line)
+            if not (run_dir / "summary.json").is_file():
+                print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
+                      file=sys.stderr)
+                return status or 1
+    finally:
+        console.close()
     return print_summary(config, run_dir)
 
 

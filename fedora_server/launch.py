@@ -21,7 +21,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -198,7 +198,9 @@ def is_alive(pid: int) -> bool:
 
 def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str, str]:
     """The environment of a launch's processes; ``host`` adds the clients' host settings (FEDORA_*)."""
-    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1", **(host or {}))
+    # RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO=0: the behaviour Ray's FutureWarning announces, so it does not warn
+    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1", RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO="0",
+               **(host or {}))
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
     return env
 
@@ -240,14 +242,10 @@ def make_loopback_certificates(directory: Path) -> Path:
     return directory
 
 
-def write_connection(federation: Federation, num_supernodes: int | None, cpus_per_client: int) -> None:
+def write_connection(federation: Federation) -> None:
     """The SuperLink connection `flwr run` uses (Flower keeps connections in $FLWR_HOME/config.toml)."""
     lines = ['[superlink]', 'default = "fedora"', '', '[superlink.fedora]',
              f'address = "127.0.0.1:{federation.port}"', f'root-certificates = "{federation.tls / "ca.crt"}"']
-    if num_supernodes is not None:
-        lines += [f"options.num-supernodes = {num_supernodes}",
-                  f"options.backend.client-resources.num-cpus = {cpus_per_client}",
-                  "options.backend.client-resources.num-gpus = 0.0"]
     federation.flwr_home.mkdir(parents=True, exist_ok=True)
     (federation.flwr_home / "config.toml").write_text("\n".join(lines) + "\n")
 
@@ -313,6 +311,8 @@ build-backend = "setuptools.build_meta"
 [project]
 name = "{APP_NAME}"
 version = "{package_version}"
+description = "FEDORA's ServerApp and ClientApp, from the installed fedora-flower package"
+license = "Apache-2.0"
 dependencies = []
 
 [tool.flwr.app]
@@ -336,13 +336,22 @@ def toml_value(value: bool | int | float | str) -> str:
     return json.dumps(value)  # a TOML basic string is a JSON string
 
 
-def flwr_run_command(app: Path, run_config: dict[str, str]) -> list[str]:
+def simulation_config(num_supernodes: int, cpus_per_client: int) -> list[str]:
+    """`flwr run --federation-config` of a simulation: its SuperNodes and each ClientApp's resources."""
+    return [f"num-supernodes={num_supernodes}", f"client-resources-num-cpus={cpus_per_client}",
+            "client-resources-num-gpus=0.0"]
+
+
+def flwr_run_command(app: Path, run_config: dict[str, str], federation_config: list[str] | None = None) -> list[str]:
     overrides = " ".join(f"{key}='{value}'" for key, value in run_config.items())
-    return [str(BIN / "flwr"), "run", str(app), "fedora", "--stream", "--run-config", overrides]
+    command = [str(BIN / "flwr"), "run", str(app), "fedora", "--stream", "--run-config", overrides]
+    return command + (["--federation-config", " ".join(federation_config)] if federation_config else [])
 
 
-def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float) -> int:
-    """Echo Flower's streamed logs; return when the run's summary exists or ``flwr run`` exits."""
+def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float,
+                      console: Callable[[str], None] = print) -> int:
+    """Hand each line of Flower's streamed logs to ``console``; return when the run's summary exists or
+    ``flwr run`` exits."""
     assert process.stdout is not None
     os.set_blocking(process.stdout.fileno(), False)
     deadline = time.monotonic() + timeout_s
@@ -352,12 +361,13 @@ def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float
         buffer += chunk
         *lines, buffer = buffer.split(b"\n")
         for line in lines:
-            print(line.decode(errors="replace"), flush=True)
+            console(line.decode(errors="replace"))
         if process.poll() is not None:
             return process.returncode
         if (run_dir / "summary.json").is_file():
             time.sleep(1.0)  # let the last log lines arrive
-            print((buffer + (process.stdout.read() or b"")).decode(errors="replace"), end="", flush=True)
+            for line in (buffer + (process.stdout.read() or b"")).decode(errors="replace").splitlines():
+                console(line)
             return 0
         if not chunk:
             time.sleep(0.2)
@@ -365,7 +375,7 @@ def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float
 
 
 def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, partition: Path, processes: bool,
-                   timeout_s: float) -> int:
+                   timeout_s: float, console: Callable[[str], None] = print) -> int:
     """Run ``config`` as a Flower federation; returns flwr run's exit status. Always stops what it started."""
     flwr_home = run_dir / ".flwr"
     log_dir = run_dir / "logs"
@@ -376,17 +386,19 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
         with superlink(group, flwr_home, simulation=not processes, host=host_settings(config, partition)) as \
                 (federation, _):
             if processes:
-                write_connection(federation, None, 1)
+                write_connection(federation)
+                federation_config = None
                 for index in range(config.num_clients):
                     start_supernode(group, federation, index,
                                     node_config_for(config, partition, index, run_dir / "client-state"))
             else:
-                write_connection(federation, config.num_clients,
-                                 max(1, (os.cpu_count() or 1) // config.parallel_clients))
+                write_connection(federation)
+                federation_config = simulation_config(config.num_clients,
+                                                      max(1, (os.cpu_count() or 1) // config.parallel_clients))
             app = write_flower_app(flwr_home)
             runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
-                                                                    "run-dir": str(run_dir)}),
+                                                                    "run-dir": str(run_dir)}, federation_config),
                                  federation.env, stream_output=True)
-            return stream_until_done(runner, run_dir, timeout_s)
+            return stream_until_done(runner, run_dir, timeout_s, console)
     finally:
         group.stop_all()

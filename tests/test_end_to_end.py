@@ -61,6 +61,12 @@ def test_simulation_runtime_runs_a_tiny_federation(tmp_path, algorithm):
     summary = check_run_dir(run_dir, rounds=2)
     assert "round   2/2" in process.stdout and "normalized score" in process.stdout
     assert str(run_dir) in process.stdout.splitlines()[-1]
+    # the console: one line per evaluated round and the summary; Flower's and Ray's own lines in the log file
+    for flower_line in ("configure_fit", "aggregate_fit", "[ROUND", "FutureWarning", "options."):
+        assert flower_line not in process.stdout + process.stderr, flower_line
+    assert [line for line in process.stdout.splitlines() if line.startswith("round ")] == \
+        [line for line in process.stdout.splitlines() if line.startswith("round   2/2")]
+    assert "configure_fit" in (run_dir / "logs" / "flower.log").read_text()
     assert summary["algorithm"] == algorithm
     no_flower_process_left(run_dir)
 
@@ -152,12 +158,7 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
     """The Flower way: `flwr run <app> --run-config "rounds=2 ..."` against a SuperLink of the test's own."""
     from common.runs.config import load_config
     from common.runs.datasets import ensure_partition
-    from fedora_server.launch import (
-        ProcessGroup,
-        host_settings,
-        superlink,
-        write_connection,
-    )
+    from fedora_server.launch import ProcessGroup, host_settings, simulation_config, superlink, write_connection
 
     config = load_config(None, [*TINY, f"data_dir={tmp_path / 'data'}"])
     partition = ensure_partition(config, progress=lambda _: None)
@@ -169,9 +170,10 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
     group = ProcessGroup(tmp_path, env_marker=f"FLWR_HOME={flwr_home}")
     try:
         with superlink(group, flwr_home, simulation=True, host=host_settings(config, partition)) as (federation, _):
-            write_connection(federation, config.num_clients, 1)
+            write_connection(federation)
             submit = subprocess.run([str(Path(sys.executable).parent / "flwr"), "run", str(REPO), "fedora",
-                                     "--run-config", " ".join(f"{k}={v}" for k, v in keys.items())],
+                                     "--run-config", " ".join(f"{k}={v}" for k, v in keys.items()),
+                                     "--federation-config", " ".join(simulation_config(config.num_clients, 1))],
                                     capture_output=True, text=True, timeout=120, env=federation.env)
             assert submit.returncode == 0, submit.stdout[-2000:] + submit.stderr[-2000:]
             deadline = time.monotonic() + 240

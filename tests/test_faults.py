@@ -67,7 +67,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     group = ProcessGroup(run_dir)
     try:
         with superlink(group, run_dir / ".flwr", simulation=False) as (federation, _):
-            write_connection(federation, None, 1)
+            write_connection(federation)
             nodes = [start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
                      for i in range(config.num_clients)]
             app = write_flower_app(federation.flwr_home)

@@ -372,3 +372,25 @@ def test_debug_adds_the_traceback_and_version_names_the_package(capsys):
     with pytest.raises(SystemExit) as exit_status:
         fedora_main(["--version"])
     assert exit_status.value.code == 0 and capsys.readouterr().out.startswith("fedora ")
+
+
+def test_the_console_keeps_evaluated_rounds_warnings_and_the_end(tmp_path):
+    import io
+
+    from fedora_server.console import RunConsole
+
+    stream = io.StringIO()
+    console = RunConsole(3, tmp_path / "logs" / "flower.log", stream=stream)
+    for raw in ["\x1b[92mINFO \x1b[0m:      [ROUND 1]", "\x1b[92mINFO \x1b[0m:      configure_fit: strategy sampled 2",
+                "\x1b[92mINFO \x1b[0m:      round   1/3 | w_max 0.5 client-000 | clients 2 | 1.0s",
+                "\x1b[93mWARNING \x1b[0m:   round 2: 1 client(s) failed or timed out: client-001 ()",
+                "\x1b[93mWARNING \x1b[0m:   Since flwr 1.32, default simulated SuperNodes changed from 10 to 2.",
+                "\x1b[92mINFO \x1b[0m:      round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
+                "\x1b[92mINFO \x1b[0m:      final: return 1.0, normalized score 50.0 over 2 episodes"]:
+        console.line(raw)
+    console.close()
+    assert stream.getvalue().splitlines() == [
+        "warning: round 2: 1 client(s) failed or timed out: client-001 ()",
+        "round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
+        "final: return 1.0, normalized score 50.0 over 2 episodes"]
+    assert "configure_fit" in (tmp_path / "logs" / "flower.log").read_text()
