@@ -106,14 +106,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="end with one JSON line of the measurement")
 
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
-    behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task)
+    behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task,
+                            help="turtlebot (default), pendulum, hopper, halfcheetah or walker2d")
     behaviours.add_argument("--episodes", type=positive_int, default=100, help="episodes per behaviour")
 
     trajectories = commands.add_parser(
         "trajectories", help="TurtleBot: one trajectory plot of the behaviours and several runs' final policies")
     trajectories.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
                               help="finished TurtleBot runs (FEDORA and baselines) to draw together")
-    trajectories.add_argument("--out", type=Path, default=Path("trajectories-compared.png"))
+    trajectories.add_argument("--out", type=Path, default=Path("trajectories-compared.png"), help="the PNG to write")
 
     data = commands.add_parser("data", help="offline MuJoCo datasets: behaviour policies, builds, inspection")
     add_data_commands(data.add_subparsers(dest="data_command", required=True))
@@ -231,22 +232,23 @@ def add_data_commands(subparsers) -> None:
     supported_envs = tuple(ENV_FAMILIES)
 
     train = subparsers.add_parser("train-behaviour", help="train (or resume) a TD3 behaviour policy online")
-    train.add_argument("env_id", choices=supported_envs)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--total-steps", type=int, default=1_000_000)
+    train.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
+    train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directory)")
+    train.add_argument("--total-steps", type=positive_int, default=1_000_000, help="environment steps in all")
     train.add_argument("--run-dir", type=Path, default=None, help=f"default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__td3__<seed>")
-    train.add_argument("--eval-every", type=int, default=10_000)
-    train.add_argument("--checkpoint-every", type=int, default=10_000)
-    train.add_argument("--no-progress", action="store_true")
+    train.add_argument("--eval-every", type=positive_int, default=10_000, help="steps between evaluations")
+    train.add_argument("--checkpoint-every", type=positive_int, default=10_000,
+                       help="steps between resumable checkpoints (model and replay buffer)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--status", action="store_true", help="print the run's evaluations and exit")
     train.set_defaults(handler=handle_train_behaviour)
 
     export = subparsers.add_parser("export-behaviour", help="copy a run's expert/medium actors into behaviours/")
-    export.add_argument("env_id", choices=supported_envs)
-    export.add_argument("--seed", type=int, default=0)
-    export.add_argument("--run-dir", type=Path, default=None)
+    export.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
+    export.add_argument("--seed", type=int, default=0, help="the training run's seed")
+    export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
     export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
-    export.add_argument("--episodes", type=int, default=10)
+    export.add_argument("--episodes", type=positive_int, default=10, help="fresh episodes measuring each level")
     export.add_argument("--with-medium-replay", action="store_true", help="also copy the medium-replay buffer (large)")
     export.set_defaults(handler=handle_export_behaviour)
 
@@ -319,7 +321,7 @@ def _add_build_commands(subparsers) -> None:
     build.add_argument("--spec", default=None, help="client mix, e.g. expert=5,medium=5 or expert25-random25")
     build.add_argument("--size", default="5000", help="transitions per client: one number or a comma-separated list")
     build.add_argument("--out", type=Path, default=None, help="partition directory (with --spec)")
-    build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--seed", type=int, default=0, help="collection and partition seed")
     build.add_argument("--num-envs", type=int, default=16, help="gymnasium vector envs stepped together")
     build.add_argument(
         "--action-noise",
@@ -331,13 +333,13 @@ def _add_build_commands(subparsers) -> None:
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
     )
     build.add_argument("--overwrite", action="store_true", help="replace level datasets that already exist")
-    build.add_argument("--no-progress", action="store_true")
+    build.add_argument("--no-progress", action="store_true", help="no progress bars")
     build.set_defaults(handler=handle_build)
 
     inspect = subparsers.add_parser(
         "inspect", help="summarise a dataset source: Minari id, .hdf5, .npz or partition dir"
     )
-    inspect.add_argument("source")
+    inspect.add_argument("source", help="a Minari dataset id or directory, a D4RL .hdf5, an .npz or a partition")
     inspect.set_defaults(handler=handle_inspect)
 
 

@@ -158,7 +158,13 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
     """The Flower way: `flwr run <app> --run-config "rounds=2 ..."` against a SuperLink of the test's own."""
     from common.runs.config import load_config
     from common.runs.datasets import ensure_partition
-    from fedora_server.launch import ProcessGroup, host_settings, simulation_config, superlink, write_connection
+    from fedora_server.launch import (
+        ProcessGroup,
+        host_settings,
+        simulation_config,
+        superlink,
+        write_connection,
+    )
 
     config = load_config(None, [*TINY, f"data_dir={tmp_path / 'data'}"])
     partition = ensure_partition(config, progress=lambda _: None)

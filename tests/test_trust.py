@@ -394,3 +394,22 @@ def test_the_console_keeps_evaluated_rounds_warnings_and_the_end(tmp_path):
         "round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
         "final: return 1.0, normalized score 50.0 over 2 episodes"]
     assert "configure_fit" in (tmp_path / "logs" / "flower.log").read_text()
+
+
+def test_every_command_line_option_says_what_it_does():
+    import argparse
+
+    from fedora_server.cli import build_parser
+
+    silent = []
+
+    def visit(parser: argparse.ArgumentParser, path: str) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    visit(sub, f"{path} {name}")
+            elif not isinstance(action, (argparse._HelpAction, argparse._VersionAction)) and not action.help:
+                silent.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+
+    visit(build_parser(), "fedora")
+    assert not silent, silent

@@ -21,7 +21,12 @@ from common.algorithm.networks import Actor
 from common.algorithm.report import METRIC_FIELDS, ClientReport
 from common.files import atomic_open, write_json, write_with
 from common.runs.config import ExperimentConfig, to_yaml
-from common.tasks.base import LEVEL_COLOURS, EpisodeStats, normalized_score
+from common.tasks.base import (
+    ALGORITHM_COLOURS,
+    LEVEL_COLOURS,
+    EpisodeStats,
+    normalized_score,
+)
 
 matplotlib.use("Agg")  # files only, never a window
 
@@ -162,7 +167,16 @@ class RunRecorder:
     def plot(self) -> None:
         evaluated = [r for r in self.rows if "server_return" in r]
         figure, axis = plt.subplots(figsize=(6, 4))
-        axis.plot([r["round"] for r in evaluated], [r["normalized_score"] for r in evaluated], marker=".")
+        rounds = [r["round"] for r in evaluated]
+        scores = np.array([r["normalized_score"] for r in evaluated], dtype=np.float64)
+        spread = np.array([self.normalized(r["server_return"] + r["server_return_std"]) - self.normalized(
+            r["server_return"]) for r in evaluated], dtype=np.float64)  # one std of the episodes' returns, scored
+        colour = ALGORITHM_COLOURS.get(self.config.algorithm)
+        axis.plot(rounds, scores, marker=".", color=colour, label=f"{self.config.algorithm}: mean over episodes")
+        axis.fill_between(rounds, scores - spread, scores + spread, color=colour, alpha=0.2, linewidth=0,
+                          label="± one std over the evaluation episodes")
+        if evaluated:
+            axis.legend(fontsize="small")
         axis.set(xlabel="round", ylabel="normalized score of the federated policy",
                  title=f"{self.config.task}: {self.config.algorithm}")
         axis.grid(alpha=0.3)
