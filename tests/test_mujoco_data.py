@@ -656,3 +656,14 @@ def test_cli_build_in_a_subprocess_then_inspect(tmp_path, capsys):
     assert fedora_main(["data", "inspect", str(tmp_path / "part" / "client_000.npz")]) == 0
     shown = capsys.readouterr().out
     assert "level random" in shown and "obs dim 11, action dim 3" in shown
+
+
+def test_the_pinned_simulator_is_the_one_the_committed_references_were_measured_with():
+    import gymnasium
+    import mujoco
+
+    for manifest_path in BEHAVIOURS_DIR.glob("*/*.json"):
+        measured = json.loads(manifest_path.read_text()).get("measured_with") or {}
+        if "mujoco" in measured:
+            assert (measured["mujoco"], measured["gymnasium"]) == (mujoco.__version__, gymnasium.__version__), \
+                manifest_path
