@@ -1,6 +1,8 @@
 """The ``fedora`` console script: the project's one command-line front end.
 
   fedora run [CONFIG] [--set key=value ...] [--processes]        the main job
+  fedora experiment EXPERIMENT.yaml [--seeds 0,1] [--only CELL]  a grid of runs, then its report
+  fedora report RUN_OR_EXPERIMENT_DIR ... [--out DIR]            tables and figures from finished runs
   fedora bench [--steps N] [--device cpu|cuda] [--threads N]     local-update steps/s
   fedora behaviours [TASK]                                       behaviour policies' own returns
   fedora trajectories RUN_DIR ... [--out PNG]                    paths of several runs' final policies
@@ -42,7 +44,9 @@ from common.runs.datasets import (
     reference_returns,
 )
 from common.runs.engine import run_batched_federation
+from common.runs.experiment import load_experiment, plan_runs, run_experiment, run_state
 from common.runs.recorder import write_resolved_config
+from common.runs.results import results_table, write_report
 from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
@@ -91,6 +95,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--verbose", action="store_true",
                      help="show Flower's and Ray's own logs too (always kept in RUN_DIR/logs/flower.log)")
 
+    experiment = commands.add_parser(
+        "experiment", help="run a grid of configs x seeds (resumable), then write results.json and report.md")
+    experiment.add_argument("file", help="experiment YAML, or a packaged one by name (fig5-turtlebot, fig1-hopper, ...)")
+    experiment.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                            help="override a config field in every cell, e.g. --set rounds=5 (repeatable)")
+    experiment.add_argument("--seeds", type=seed_list, default=None, help="seeds to run, e.g. 0,1,2,3 (default: the file's)")
+    experiment.add_argument("--only", action="append", default=[], metavar="CELL",
+                            help="run only this cell, by its name as --list prints it (repeatable)")
+    experiment.add_argument("--out", type=Path, default=None, help="output directory (default: runs/experiments/NAME)")
+    experiment.add_argument("--list", action="store_true", help="print the planned runs and their state, run nothing")
+    experiment.add_argument("--processes", action="store_true",
+                            help="with engine flower: each run as separate SuperLink/SuperNode processes")
+
+    report = commands.add_parser("report", help="results.json, report.md and figures from finished runs")
+    report.add_argument("paths", nargs="+", type=Path, metavar="DIR",
+                        help="run directories, or directories holding runs (an experiment's output)")
+    report.add_argument("--out", type=Path, default=None,
+                        help="where to write the report (default: the single DIR given, else ./report)")
+    report.add_argument("--title", default=None, help="the report's title (default: the directory's name)")
+
     bench = commands.add_parser(
         "bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets, batch 256, |D_i| 5000)")
     bench.add_argument("--steps", type=positive_int, default=2000, help="local steps timed, per client")
@@ -121,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def seed_list(text: str) -> list[int]:
+    try:
+        return [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers") from None
+
+
 def run_command(args: argparse.Namespace) -> int:
     if args.resume is not None:
         run_dir = args.resume.resolve()
@@ -137,27 +168,75 @@ def run_command(args: argparse.Namespace) -> int:
         run_dir = new_run_dir(config)
         config_file = write_resolved_config(run_dir, config)
     print(f"run directory: {run_dir}", flush=True)
+    status = execute_run(config, run_dir, config_file, RunConsole(config.rounds, run_dir / "logs" / "flower.log",
+                                                                  args.verbose), args.processes, args.timeout)
+    return status if status else print_summary(config, run_dir)
+
+
+def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, console: RunConsole, processes: bool,
+                timeout: float) -> int:
+    """Run ``config`` into ``run_dir`` on its engine (a federated run resumes from a checkpoint there);
+    0 once the run's summary is written."""
     partition = ensure_partition(config, progress=dataset_progress())
     check_partition(config, partition)
     reference_returns(config)
-    console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", args.verbose)
     try:
         if not config.federated:
             run_offline_baseline(config, run_dir, partition, progress=console.line)
         elif config.engine == "batched":
-            if args.processes:
+            if processes:
                 raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
             run_batched_federation(config, run_dir, partition, progress=console.line)
         else:
-            status = run_federation(config, run_dir, config_file, partition, args.processes, args.timeout,
-                                    console.line)
+            status = run_federation(config, run_dir, config_file, partition, processes, timeout, console.line)
             if not (run_dir / "summary.json").is_file():
                 print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
                       file=sys.stderr)
                 return status or 1
     finally:
         console.close()
-    return print_summary(config, run_dir)
+    return 0
+
+
+def experiment_command(args: argparse.Namespace) -> int:
+    experiment = load_experiment(args.file)
+    out = (args.out or Path("runs") / "experiments" / experiment.name).resolve()
+    runs = plan_runs(experiment, out, args.overrides, args.seeds, args.only)
+    command = " ".join(["fedora experiment", str(args.file), *[f"--set {o}" for o in args.overrides],
+                        *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
+                        *[f"--only '{cell}'" for cell in args.only]])
+    if args.list:
+        for run in runs:
+            print(f"{run_state(run):>8}  {run.cell}, seed {run.seed}: {run.run_dir}")
+        return 0
+
+    def execute(config: ExperimentConfig, run_dir: Path, label: str) -> None:
+        config = resolved_data_dir(config)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        config_file = write_resolved_config(run_dir, config)
+        console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
+        if execute_run(config, run_dir, config_file, console, args.processes, FEDERATION_TIMEOUT_S):
+            raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
+
+    def report() -> None:
+        write_report([out / "runs"], out, experiment.name, command, experiment.note,
+                     order=list(dict.fromkeys(run.cell for run in runs)))
+
+    counts = run_experiment(runs, execute, report)
+    if not (out / "results.json").is_file():
+        report()  # every run was already done
+    print(f"{experiment.name}: {counts['finished']} runs finished, {counts['failed']} failed, "
+          f"{counts['skipped']} already done; report: {out / 'report.md'}")
+    return 1 if counts["failed"] else 0
+
+
+def report_command(args: argparse.Namespace) -> int:
+    out = args.out or (args.paths[0] if len(args.paths) == 1 else Path("report"))
+    command = "fedora report " + " ".join(map(str, args.paths)) + (f" --out {args.out}" if args.out else "")
+    results = write_report(args.paths, out, args.title or out.resolve().name, command)
+    print(results_table(results["cells"]))
+    print(f"\nreport: {out / 'report.md'}")
+    return 0
 
 
 def resolved_data_dir(config: ExperimentConfig) -> ExperimentConfig:
@@ -394,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     signal.signal(signal.SIGHUP, lambda *_: sys.exit(129))
     args = build_parser().parse_args(argv)
-    handlers = {"run": run_command, "bench": bench_command, "behaviours": behaviours_command,
+    handlers = {"run": run_command, "experiment": experiment_command, "report": report_command, "bench": bench_command, "behaviours": behaviours_command,
                 "trajectories": trajectories_command}
     try:
         if args.command in handlers:

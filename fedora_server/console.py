@@ -29,9 +29,10 @@ class RunConsole:
     """Receives every line a run produces and keeps the ones a reader needs."""
 
     def __init__(self, rounds: int, log_file: Path | None = None, verbose: bool = False,
-                 stream: IO[str] | None = None) -> None:
+                 stream: IO[str] | None = None, prefix: str = "") -> None:
         self.stream = stream or sys.stdout
         self.verbose = verbose
+        self.prefix = prefix  # which run of an experiment's grid the lines are about
         if log_file is not None:
             log_file.parent.mkdir(parents=True, exist_ok=True)
         self.log = log_file.open("a") if log_file is not None else None
@@ -61,6 +62,7 @@ class RunConsole:
             self.write(f"{level.group(1).lower()}: {text}")
 
     def write(self, text: str) -> None:
+        text = "\n".join(self.prefix + line for line in text.splitlines())
         if self.bar.disable:
             print(text, file=self.stream, flush=True)
         else:

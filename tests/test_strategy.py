@@ -46,7 +46,7 @@ def make_strategy(tmp_path, **overrides) -> FedoraStrategy:
 def reply(name: str, actor: np.ndarray, critic: np.ndarray, value: float, size: int = 100,
           actor_fp: str | None = None) -> tuple[ClientProxy, FitRes]:
     metrics = {"client-name": name, "policy-value": value, "federated-policy-value": 0.0, "local-decay": 1.0,
-               "local-steps": 7, "critic-loss": 0.1, "actor-loss": 0.2, "bc-loss": 0.3,
+               "local-steps": 7, "critic-loss": 0.1, "actor-loss": 0.2, "bc-loss": 0.3, "dataset-mean-reward": 1.0,
                "actor-fingerprint": actor_fp or SPEC.actor_fingerprint(), "critic-fingerprint": SPEC.critic_fingerprint()}
     return NamedProxy(name), FitRes(Status(Code.OK, ""), ndarrays_to_parameters([actor, critic]), size, metrics)
 

@@ -196,7 +196,7 @@ def test_the_summary_names_a_client_that_never_took_part(tmp_path):
 def to_report(name, actor, critic, spec):
     from common.algorithm.report import ClientReport, LocalMetrics, LocalUpdate
 
-    metrics = LocalMetrics(1.0, 0.0, 1.0, 1, 0.0, 0.0, 0.0)
+    metrics = LocalMetrics(1.0, 0.0, 1.0, 1, 0.0, 0.0, 0.0, 1.0)
     return ClientReport(name, 100, LocalUpdate(actor, critic, metrics), spec.actor_fingerprint(),
                         spec.critic_fingerprint())
 

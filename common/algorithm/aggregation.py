@@ -1,7 +1,8 @@
 """The server's rule: maximum-entropy client weights and the weighted average of packed vectors.
 
 w_i = |D_i| exp(beta J_i) / sum_j |D_j| exp(beta J_j)   (paper, eq. p_FedAvg),
-computed as a softmax of beta J_i + log |D_i| so that J = 1e6 does not overflow.
+computed as a softmax of beta J_i + log |D_i| so that J = 1e6 does not overflow. The appendix's
+reward-based alternatives (Fig. 16) weight by each dataset's mean reward R_i instead.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ import numpy as np
 
 
 def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[float], temperature: float,
-                   weighting: str = "fedora", guard_band: float | None = None) -> np.ndarray:
-    """Weights over the clients of one round; ``weighting`` picks FEDORA's rule or a FedAvg baseline.
+                   weighting: str = "fedora", guard_band: float | None = None,
+                   mean_rewards: Sequence[float] | None = None) -> np.ndarray:
+    """Weights over the clients of one round; ``weighting`` picks FEDORA's rule, a FedAvg baseline or a
+    reward-based rule (``mean_rewards``: each client's R_i).
 
     ``guard_band`` (nats) bounds what a client's self-reported J_i can buy: beta J_i is clipped to the
     round's median ± band, so that no client's weight exceeds e^(2 band) times another's of the same size,
@@ -28,8 +31,13 @@ def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[float
         return np.full(len(sizes), 1.0 / len(sizes))
     if weighting == "dataset-size":
         return sizes / sizes.sum()
+    if weighting in ("reward-average", "reward-normalized"):
+        if mean_rewards is None or len(mean_rewards) != len(sizes):
+            raise ValueError(f"weighting {weighting!r} needs one mean reward per client")
+        return reward_weights(np.asarray(mean_rewards, dtype=np.float64), weighting)
     if weighting != "fedora":
-        raise ValueError(f"unknown weighting {weighting!r}; expected fedora, dataset-size or uniform")
+        raise ValueError(f"unknown weighting {weighting!r}; expected fedora, dataset-size, uniform, "
+                         "reward-average or reward-normalized")
     scores = temperature * np.asarray(policy_values, dtype=np.float64)
     if guard_band is not None:
         scores = clip_to_median_band(scores, guard_band)
@@ -37,6 +45,22 @@ def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[float
     logits -= logits.max()  # log-sum-exp shift: the largest term becomes exp(0)
     unnormalised = np.exp(logits)
     return unnormalised / unnormalised.sum()
+
+
+def reward_weights(mean_rewards: np.ndarray, weighting: str) -> np.ndarray:
+    """FEDORA_RAvg: w_i = R_i / sum_k R_k (defined for positive R only). FEDORA_RC (after Yue et al. 2022):
+    w_i ∝ (R_i - R_min) / (R_max - R_min) over the round's clients, so the lowest gets 0; equal R: uniform."""
+    if not np.all(np.isfinite(mean_rewards)):
+        raise ValueError(f"mean rewards must be finite, got {mean_rewards.tolist()}")
+    if weighting == "reward-average":
+        if np.any(mean_rewards <= 0):
+            raise ValueError(f"weighting 'reward-average' needs positive mean rewards, got {mean_rewards.tolist()}")
+        return mean_rewards / mean_rewards.sum()
+    spread = mean_rewards.max() - mean_rewards.min()
+    if not spread > 0:
+        return np.full(len(mean_rewards), 1.0 / len(mean_rewards))
+    scaled = (mean_rewards - mean_rewards.min()) / spread
+    return scaled / scaled.sum()
 
 
 def weighted_average(vectors: Sequence[np.ndarray], weights: np.ndarray) -> np.ndarray:

@@ -118,6 +118,7 @@ class BatchedLearner:
                   LocalLearner(spec, objective, dataset, actor_lr, critic_lr, torch.device("cpu"), seed).state_dict()
                   for state, dataset, seed in zip(states, datasets, seeds)]
         self.sizes = torch.tensor([len(d) for d in datasets], device=device)
+        self.mean_rewards = [float(np.mean(d.rewards, dtype=np.float64)) for d in datasets]
         self.rows, self.split = _stack_rows(datasets, device)
         self.observations = self.rows[:, :, : spec.obs_dim]
         self.load_state_dicts(states)
@@ -202,6 +203,7 @@ class BatchedLearner:
             self.rounds_done[client] += 1
             metrics = LocalMetrics(policy_value=values[client], federated_policy_value=federated_values[client],
                                    local_decay=self.decay[client], local_steps=int(local_steps[client]),
+                                   dataset_mean_reward=self.mean_rewards[client],
                                    **{name: values_[client] for name, values_ in losses.items()})
             updates.append(LocalUpdate(_pack_actor(self.actor, client), _pack_critic(self.critic, client), metrics))
         self.previous_actor.copy_(self.actor)

@@ -73,9 +73,11 @@ class LocalObjective:
 
 
 class DeviceDataset:
-    """D_i as one [N, width] tensor on the training device; sampling never leaves the device."""
+    """D_i as one [N, width] tensor on the training device; sampling never leaves the device. Batches are
+    uniform with replacement, or drawn with ``probabilities`` (one per transition) when given."""
 
-    def __init__(self, dataset: TransitionDataset, device: torch.device) -> None:
+    def __init__(self, dataset: TransitionDataset, device: torch.device,
+                 probabilities: np.ndarray | None = None) -> None:
         self.obs_dim, self.action_dim = dataset.obs_dim, dataset.action_dim
         rows = np.concatenate(
             [dataset.observations, dataset.actions, dataset.rewards[:, None],
@@ -85,10 +87,17 @@ class DeviceDataset:
         self.observations = self.rows[:, : self.obs_dim]
         self.size = int(self.rows.shape[0])
         self.split = (self.obs_dim, self.action_dim, 1, self.obs_dim, 1)
+        self.mean_reward = float(np.mean(dataset.rewards, dtype=np.float64))
+        if probabilities is not None and probabilities.shape != (self.size,):
+            raise ValueError(f"probabilities: expected one per transition ({self.size}), got {probabilities.shape}")
+        self.probabilities = None if probabilities is None else torch.as_tensor(probabilities, device=device)
 
     def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
-        """Indices plus (s, a, r, s', done) for a uniform batch with replacement."""
-        indices = torch.randint(self.size, (batch_size,), generator=generator, device=self.rows.device)
+        """Indices plus (s, a, r, s', done) for one batch, drawn with replacement."""
+        if self.probabilities is None:
+            indices = torch.randint(self.size, (batch_size,), generator=generator, device=self.rows.device)
+        else:
+            indices = torch.multinomial(self.probabilities, batch_size, replacement=True, generator=generator)
         s, a, r, s2, d = torch.split(self.rows[indices], self.split, dim=1)
         return indices, s, a, r.squeeze(1), s2, d.squeeze(1)
 
@@ -97,14 +106,15 @@ class LocalLearner:
     """Client i's actor, critic, targets and optimisers, and the state FEDORA keeps across rounds."""
 
     def __init__(self, spec: ModelSpec, objective: LocalObjective, dataset: TransitionDataset,
-                 actor_lr: float, critic_lr: float, device: torch.device, seed: int) -> None:
+                 actor_lr: float, critic_lr: float, device: torch.device, seed: int,
+                 sampling_probabilities: np.ndarray | None = None) -> None:
         if dataset.obs_dim != spec.obs_dim or dataset.action_dim != spec.action_dim:
             raise ValueError(
                 f"dataset has obs_dim={dataset.obs_dim}, action_dim={dataset.action_dim}; "
                 f"the model expects obs_dim={spec.obs_dim}, action_dim={spec.action_dim}"
             )
         self.spec, self.objective, self.device = spec, objective, device
-        self.data = DeviceDataset(dataset, device)
+        self.data = DeviceDataset(dataset, device, sampling_probabilities)
         torch.manual_seed(seed)
         self.actor = spec.actor().to(device)
         self.critic = spec.critic().to(device)
@@ -148,7 +158,8 @@ class LocalLearner:
         self.has_previous_actor = True
         self.rounds_done += 1
         metrics = LocalMetrics(policy_value=policy_value, federated_policy_value=federated_policy_value,
-                               local_decay=self.decay, local_steps=local_steps, **losses)
+                               local_decay=self.decay, local_steps=local_steps,
+                               dataset_mean_reward=self.data.mean_reward, **losses)
         return LocalUpdate(pack(self.actor), pack(self.critic), metrics)
 
     def start_actor_from(self, federated_actor: np.ndarray) -> None:

@@ -31,6 +31,7 @@ class LocalMetrics:
     critic_loss: float
     actor_loss: float
     bc_loss: float  # mean ||pi(s) - a||^2, how far the policy is from the behaviour data
+    dataset_mean_reward: float  # R_i = mean reward over D_i (what FEDORA_RAvg and FEDORA_RC weight by)
 
 
 METRIC_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(LocalMetrics))

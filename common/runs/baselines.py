@@ -1,8 +1,10 @@
-"""The two baselines that do not federate: centralized TD3-BC on pooled data, and each client alone.
+"""The baselines that do not federate: TD3-BC on the pooled data (``centralized``; ``td3bc-rb`` with
+return-weighted batches) and each client alone (``individual``, reported per behaviour level too).
 
-Both use the same learner and the same step budget per round as a federated
-client (K = local_epochs * floor(|D_i| / batch)), so their curves line up with
-the federated ones round by round. They run in-process: there is nothing to send.
+They use the same learner as a federated client and, unless ``offline_steps`` gives them a budget of
+their own (the paper's centralized runs: 5e5 steps), a client's step budget per round
+(K = local_epochs * floor(|D_i| / batch)), so their curves line up with the federated ones round by
+round. They run in-process: there is nothing to send.
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ import torch
 
 from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner
+from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import TransitionDataset, load_npz
-from common.runs.config import ExperimentConfig, local_steps, objective
+from common.runs.config import ExperimentConfig, objective, offline_steps_per_round
 from common.runs.datasets import reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.recorder import RunRecorder, export_policy
@@ -35,16 +38,18 @@ def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Pat
     task = get_task(config.task)
     spec = task.model_spec(config.hidden_sizes)
     datasets = [load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)]
-    if config.algorithm == "centralized":
-        named = {"pooled": TransitionDataset.concatenate(datasets)}
-    else:
-        named = {client_name(i): d for i, d in enumerate(datasets)}
+    pooled = config.algorithm != "individual"
+    named = {"pooled": TransitionDataset.concatenate(datasets)} if pooled else {
+        client_name(i): d for i, d in enumerate(datasets)}
     device = training_device(config.device)
     learners = {name: LocalLearner(spec, objective(config), data, config.actor_lr, config.critic_lr, device,
-                                   seed=client_seed(config.seed, name)) for name, data in named.items()}
-    steps = local_steps(config, config.transitions_per_client)
-    recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
-                           reports_success=task.reports_success)
+                                   seed=client_seed(config.seed, name),
+                                   sampling_probabilities=sampling_probabilities(config, data))
+                for name, data in named.items()}
+    steps = offline_steps_per_round(config)
+    levels = client_levels_by_name(config)
+    recorder = RunRecorder(run_dir, config, reference_returns(config), levels, reports_success=task.reports_success)
+    by_level: dict[str, float] = {}
     for server_round in range(1, config.rounds + 1):
         started = time.monotonic()
         for learner in learners.values():
@@ -53,17 +58,40 @@ def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Pat
         evaluation = None
         if server_round % config.eval_every == 0 or is_last:
             episodes = config.final_eval_episodes if is_last else config.eval_episodes
-            evaluation = mean_evaluation([evaluate_actor(task, learner.actor, episodes,
-                                                         evaluation_seed(config.seed, server_round))
-                                          for learner in learners.values()])
-        progress(recorder.record_round(server_round, None, evaluation, time.monotonic() - started))
+            evaluations = {name: evaluate_actor(task, learner.actor, episodes,
+                                                evaluation_seed(config.seed, server_round))
+                           for name, learner in learners.items()}
+            evaluation = mean_evaluation(list(evaluations.values()))
+            by_level = {} if pooled else level_scores(evaluations, levels, recorder.normalized)
+        progress(recorder.record_round(server_round, None, evaluation, time.monotonic() - started,
+                                       {f"normalized_score/{level}": score for level, score in by_level.items()}
+                                       if evaluation is not None else None))
     best = max(learners.values(), key=lambda l: l.policy_value(l.actor, l.critic))
     export_policy(run_dir, best.actor)
     task.plot_policies(run_dir / "trajectories.png",
                        {f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""):
                         as_policy(learner.actor) for name, learner in list(learners.items())[:4]})
     assert evaluation is not None  # the last round always evaluates
-    return recorder.finish(evaluation, config.rounds, {"policies_evaluated": len(learners)})
+    extra: dict[str, Any] = {"policies_evaluated": len(learners), "steps_per_round": steps}
+    if by_level:
+        extra["final_normalized_score_by_level"] = by_level
+    return recorder.finish(evaluation, config.rounds, extra)
+
+
+def sampling_probabilities(config: ExperimentConfig, dataset: TransitionDataset) -> np.ndarray | None:
+    """td3bc-rb draws its batches return-weighted; every other baseline uniformly."""
+    if config.algorithm != "td3bc-rb":
+        return None
+    return return_weighted_probabilities(dataset, config.rebalance_temperature)
+
+
+def level_scores(evaluations: dict[str, EpisodeStats], levels: dict[str, str],
+                 normalized: Callable[[float], float]) -> dict[str, float]:
+    """The individual baseline per behaviour level: the mean normalized score of that level's clients."""
+    grouped: dict[str, list[float]] = {}
+    for name, stats in evaluations.items():
+        grouped.setdefault(levels.get(name, "clients"), []).append(normalized(stats.mean_return))
+    return {level: float(np.mean(scores)) for level, scores in grouped.items()}
 
 
 def mean_evaluation(evaluations: list[EpisodeStats]) -> EpisodeStats:

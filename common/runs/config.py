@@ -30,10 +30,12 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 MAX_HIDDEN_PARAMETERS = 50_000_000  # 200 MB a copy; a client holds about ten copies (targets, Adam, pi_fed, ...)
 PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: configs/<name>.yaml
 
-ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl", "centralized", "individual")
-WEIGHTINGS = ("fedora", "dataset-size", "uniform")
+FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "fed-a", "fed-ac", "fed-ac-prox",
+                        "hdafl")
+OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual")  # no federation: trained in one process
+ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
+WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
-FEDERATED_ALGORITHMS = ("fedora", "fed-a", "fed-ac", "fed-ac-prox", "hdafl")
 
 
 class ConfigError(ValueError):
@@ -88,6 +90,10 @@ class ExperimentConfig:
     personal_actor_layers: int | None = None  # last k actor layers stay client-specific, not federated (HDAFL)
     fedprox_mu: float = 1.0  # proximal weight of the fed-ac-prox baseline
 
+    # --- the offline baselines (centralized, td3bc-rb, individual) ---
+    offline_steps: int = 0  # total gradient steps; 0 = a client's K per round, so curves line up with the federation's
+    rebalance_temperature: float = 0.1  # td3bc-rb: P(transition) ∝ exp(normalized return of its episode / this)
+
     # --- trust guard (off by default: plain FEDORA trusts each client's self-reported J_i and |D_i|) ---
     value_guard: bool = False  # bound what self-reported values buy: beta J_i and |D_i| clipped as below
     value_guard_band: float = 3.0  # nats: beta J_i clipped to the round's median ± this
@@ -123,6 +129,13 @@ _TD3_BC: dict[str, Any] = dict(weighting="dataset-size", federate_critic=False, 
 ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
     "fedora": {**_TD3_BC, "weighting": "fedora", "federate_critic": True, "optimistic_critic": True,
                "federated_proximal": 1.0, "previous_proximal": 1.0, "local_decay": True},
+}
+ALGORITHM_PRESETS.update({
+    # The paper's actor loss has no pi_prev term; the authors' code adds one (alpha_prev = 1), kept in "fedora".
+    "fedora-paper": {**ALGORITHM_PRESETS["fedora"], "previous_proximal": 0.0},
+    # Appendix, Fig. 16: FEDORA with only the weighting changed to one from each dataset's mean reward R_i.
+    "fedora-ravg": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-average"},
+    "fedora-rc": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-normalized"},
     "fed-a": _TD3_BC,
     "fed-ac": {**_TD3_BC, "federate_critic": True},
     "fed-ac-prox": {**_TD3_BC, "federate_critic": True, "federated_proximal": "fedprox_mu"},
@@ -130,8 +143,10 @@ ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
     # is federated (FedAvg) and a client-specific output layer that is not; the critic stays local.
     "hdafl": {**_TD3_BC, "personal_actor_layers": 1},
     "centralized": {**_TD3_BC, "weighting": "uniform"},
+    # Appendix, Fig. 15: centralized TD3-BC sampling whole-episode-return-weighted batches (Yue et al. 2023)
+    "td3bc-rb": {**_TD3_BC, "weighting": "uniform"},
     "individual": {**_TD3_BC, "weighting": "uniform"},
-}
+})
 
 
 def field_names() -> list[str]:
@@ -192,7 +207,7 @@ def _coerce_int(value: Any) -> int:
     return int(value)
 
 
-def _check_known(keys: typing.Iterable[str], source: str) -> None:
+def check_known_fields(keys: typing.Iterable[str], source: str) -> None:
     valid = field_names()
     unknown = sorted(set(keys) - set(valid))
     if unknown:
@@ -210,17 +225,21 @@ def parse_overrides(overrides: list[str]) -> dict[str, Any]:
     return parsed
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Defaults <- YAML file <- ``--set`` overrides, then resolved and validated."""
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
+                settings: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Defaults <- YAML file <- ``settings`` (parsed values, an experiment's) <- ``--set`` overrides, then
+    resolved and validated."""
     values: dict[str, Any] = {}
     if path is not None:
         path = config_path(path)
         values.update(_read_yaml(path))
     source = str(path) if path is not None else "defaults"
-    _check_known(values, source)
+    check_known_fields(values, source)
     coerced = {k: _coerce(k, v, source) for k, v in values.items()}
+    check_known_fields(settings or {}, f"{source} settings")
+    coerced.update({k: _coerce(k, v, source) for k, v in (settings or {}).items()})
     override_values = parse_overrides(overrides or [])
-    _check_known(override_values, "--set")
+    check_known_fields(override_values, "--set")
     coerced.update({k: _coerce(k, v, "--set") for k, v in override_values.items()})
     return resolve(ExperimentConfig(**coerced), f"{source} + --set" if override_values else source)
 
@@ -275,6 +294,8 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(1 <= config.clients_per_round <= config.num_clients, "clients_per_round",
             f"between 1 and the number of clients ({config.num_clients})")
     require(1 <= config.min_fit_clients <= config.clients_per_round, "min_fit_clients", "between 1 and clients_per_round")
+    require(config.offline_steps >= 0, "offline_steps", ">= 0 (0: a client's K per round)")
+    require(config.rebalance_temperature > 0, "rebalance_temperature", "> 0")
     for name in ("rounds", "local_epochs", "batch_size", "policy_delay", "eval_every", "transitions_per_client",
                  "torch_threads", "parallel_clients"):
         require(getattr(config, name) >= 1, name, "an integer >= 1")
@@ -322,7 +343,7 @@ def from_json(text: str, source: str = "server config") -> ExperimentConfig:
         values = json.loads(text)
     except json.JSONDecodeError as error:
         raise ConfigError(f"{source}: not valid JSON ({error})") from None
-    _check_known(values, source)
+    check_known_fields(values, source)
     return resolve(ExperimentConfig(**{k: _coerce(k, v, source) for k, v in values.items()}), source)
 
 
@@ -347,6 +368,13 @@ def objective(config: ExperimentConfig) -> LocalObjective:
 
 def local_steps(config: ExperimentConfig, dataset_size: int) -> int:
     return local_steps_per_round(config.local_epochs, config.batch_size, dataset_size)
+
+
+def offline_steps_per_round(config: ExperimentConfig) -> int:
+    """An offline baseline's steps per round: its budget spread over the rounds, else one client's K."""
+    if config.offline_steps:
+        return math.ceil(config.offline_steps / config.rounds)
+    return local_steps(config, config.transitions_per_client)
 
 
 def data_dir(config: ExperimentConfig) -> Path:

@@ -72,8 +72,9 @@ class RunRecorder:
         self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
 
     def record_round(self, server_round: int, aggregated: AggregatedRound | None, evaluation: EpisodeStats | None,
-                     round_wall_s: float) -> str:
-        """Store the round and return its one-line progress summary."""
+                     round_wall_s: float, extra_columns: dict[str, float] | None = None) -> str:
+        """Store the round and return its one-line progress summary; ``extra_columns`` are "<what>/<group>"
+        columns of the row (the individual baseline's score per behaviour level)."""
         clients = aggregated.clients if aggregated else []
         dropped = aggregated.dropped if aggregated else []
         row: dict[str, Any] = {"round": server_round, "clients_used": len(clients), "clients_dropped": len(dropped),
@@ -91,6 +92,7 @@ class RunRecorder:
                 values = {**asdict(client.metrics), "actor_weight": float(actor_weight),
                           "critic_weight": float(critic_weight)}
                 row.update({f"{name}/{client.name}": values[name] for name in CLIENT_FIELDS})
+        row.update(extra_columns or {})
         self.rows.append(row)
         self._write_tensorboard(row)
         self._write_csv()
@@ -162,7 +164,8 @@ class RunRecorder:
     def _identity(self, final_round: int) -> dict[str, Any]:
         return {"config_name": self.config.name, "task": self.config.task, "algorithm": self.config.algorithm,
                 "seed": self.config.seed, "rounds": final_round, "wall_time_s": time.monotonic() - self.started,
-                "run_dir": str(self.run_dir)}
+                "run_dir": str(self.run_dir), "reports_success": self.reports_success,
+                "client_levels": self.client_levels}
 
     def plot(self) -> None:
         evaluated = [r for r in self.rows if "server_return" in r]

@@ -160,8 +160,12 @@ class FederatedServer:
         sizes = np.array([r.dataset_size for r in reports], dtype=np.float64)
         if config.value_guard:
             sizes = clip_sizes(sizes, config.dataset_size_ratio)
-        weights = client_weights(values, sizes, temperature, config.weighting,
-                                 guard_band=config.value_guard_band if config.value_guard else None)
+        try:
+            weights = client_weights(values, sizes, temperature, config.weighting,
+                                     guard_band=config.value_guard_band if config.value_guard else None,
+                                     mean_rewards=[r.metrics.dataset_mean_reward for r in reports])
+        except ValueError as error:  # a reward-based rule on rewards it is not defined for
+            raise RunFailed(f"weighting {config.weighting!r}: {error}") from None
         if config.max_client_weight * len(reports) < 1.0:
             log.warning("%d usable replies cannot meet max_client_weight=%g: weighting them evenly", len(reports),
                         config.max_client_weight)

@@ -34,8 +34,10 @@ LEVEL_COLOURS = {"expert": "tab:green", "medium": "tab:orange", "medium-replay":
                  "degraded": "tab:orange", "collides": "tab:red", "fixed-avoid": "tab:orange",
                  "partial-avoid": "tab:purple"}
 # ... and one per algorithm (none shared with a level).
-ALGORITHM_COLOURS = {"fedora": "tab:blue", "fed-a": "tab:brown", "fed-ac": "tab:pink", "fed-ac-prox": "tab:olive",
-                     "hdafl": "tab:cyan", "centralized": "black", "individual": "gold"}
+ALGORITHM_COLOURS = {"fedora": "tab:blue", "fedora-paper": "navy", "fedora-ravg": "slateblue",
+                     "fedora-rc": "deepskyblue", "fed-a": "tab:brown", "fed-ac": "tab:pink",
+                     "fed-ac-prox": "tab:olive", "hdafl": "tab:cyan", "centralized": "black", "td3bc-rb": "dimgray",
+                     "individual": "gold"}
 
 
 class TaskError(ValueError):

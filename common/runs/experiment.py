@@ -1,0 +1,233 @@
+"""``fedora experiment``: a grid of runs over config fields and seeds, resumable, with one report at the end.
+
+An experiment file (YAML)::
+
+    name: fig5-turtlebot              # the output directory's default name
+    base: turtlebot                   # a config file or packaged config; omitted = the defaults
+    set: {rounds: 100}                # fields every cell shares
+    grid: {algorithm: [fedora, fed-a], seed: [0, 1, 2, 3]}
+    cells:                            # optional named variants, crossed with the grid
+      - {name: no-decay, set: {local_decay: false}}
+    note: "measured here: ..."        # free text, copied into the report
+
+Each cell is one point of the grid (times one variant of ``cells``); each cell runs once per seed.
+A field is set, lowest precedence first, by the base config, ``set``, the variant, the grid, then
+``--set`` on the command line. Runs go to ``<out>/runs/<cell>__seed<k>``: a run that finished is
+skipped, an interrupted one resumes (federations from their checkpoint, offline baselines from the
+start), and one whose recorded config differs from the file's is refused, naming the fields.
+Experiments run on the batched engine unless the file sets ``engine``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from common.runs.config import (
+    PACKAGED_CONFIGS,
+    ConfigError,
+    ExperimentConfig,
+    check_known_fields,
+    load_config,
+    parse_overrides,
+    to_dict,
+)
+
+EXPERIMENT_KEYS = ("name", "base", "set", "grid", "cells", "note")
+# Fields that say where a run lives, not what it is: they may differ between a run and the file.
+PLACE_FIELDS = ("output_dir", "data_dir")
+SLUG_PATTERN = re.compile(r"[^A-Za-z0-9_.=-]+")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    base: str | None
+    settings: dict[str, Any]
+    grid: dict[str, list[Any]]
+    variants: list[tuple[str, dict[str, Any]]]  # (name, settings); one unnamed variant when the file has none
+    note: str
+    source: Path
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    cell: str
+    seed: int
+    config: ExperimentConfig
+    run_dir: Path
+
+
+PACKAGED_EXPERIMENTS = PACKAGED_CONFIGS / "experiments"
+
+
+def experiment_path(name: str | Path) -> Path:
+    """A file that exists, else a packaged experiment by name (``fig5-turtlebot``)."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    packaged = PACKAGED_EXPERIMENTS / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    if packaged.is_file() and path.parent.name in ("", "experiments"):
+        return packaged
+    available = ", ".join(sorted(p.stem for p in PACKAGED_EXPERIMENTS.glob("*.yaml")))
+    raise ConfigError(f"{name}: no such experiment file (packaged experiments: {available})")
+
+
+def load_experiment(name: str | Path) -> Experiment:
+    """Read and check an experiment file; every error names the file and the key."""
+    path = experiment_path(name)
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping with keys {', '.join(EXPERIMENT_KEYS)}")
+    unknown = sorted(set(raw) - set(EXPERIMENT_KEYS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(EXPERIMENT_KEYS)}")
+    name = raw.get("name")
+    if not isinstance(name, str) or SLUG_PATTERN.search(name) or not name:
+        raise ConfigError(f"{path}: key 'name' = {name!r}; expected a name of letters, digits, '.', '_', '-'")
+    settings = _mapping(raw.get("set", {}), path, "set")
+    grid = _mapping(raw.get("grid", {}), path, "grid")
+    for field, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{path}: grid field '{field}' = {values!r}; expected a non-empty list of values")
+    check_known_fields([*settings, *grid], str(path))
+    variants = [_variant(item, path, index) for index, item in enumerate(raw.get("cells") or [])]
+    names = [variant for variant, _ in variants]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: key 'cells' has repeated names {sorted({n for n in names if names.count(n) > 1})}")
+    base = raw.get("base")
+    return Experiment(name, None if base is None else str(base), settings, grid, variants or [("", {})],
+                      str(raw.get("note", "")).strip(), path)
+
+
+def _mapping(value: Any, path: Path, key: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{path}: key '{key}' = {value!r}; expected a mapping of field: value")
+    return {str(k).replace("-", "_"): v for k, v in value.items()}
+
+
+def _variant(item: Any, path: Path, index: int) -> tuple[str, dict[str, Any]]:
+    if not isinstance(item, dict) or set(item) - {"name", "set"} or not isinstance(item.get("name"), str):
+        raise ConfigError(f"{path}: cells[{index}] = {item!r}; expected {{name: NAME, set: {{field: value}}}}")
+    settings = _mapping(item.get("set", {}), path, f"cells[{index}].set")
+    check_known_fields(settings, f"{path}: cells[{index}]")
+    return item["name"], settings
+
+
+def plan_runs(experiment: Experiment, out: Path, overrides: Sequence[str] = (), seeds: Sequence[int] | None = None,
+              only: Sequence[str] = ()) -> list[PlannedRun]:
+    """Every (cell, seed) of the experiment as a resolved config and its run directory, seed by seed in grid
+    order."""
+    grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
+    seed_values = list(seeds) if seeds else [int(s) for s in experiment.grid.get("seed", [])]
+    command_line = parse_overrides(list(overrides))
+    check_known_fields(command_line, "--set")
+    runs = []
+    # Seed-major: an interrupted grid has every cell on its first seeds rather than some cells on all of them.
+    for seed in seed_values or [None]:
+        for variant, variant_settings in experiment.variants:
+            for point in itertools.product(*grid.values()):
+                chosen = dict(zip(grid, point))
+                cell = cell_name(variant, chosen)
+                if only and cell not in only:
+                    continue
+                values = {"engine": "batched", **experiment.settings, **variant_settings, **chosen, **command_line,
+                          "name": f"{experiment.name}/{cell}", "output_dir": str(out / "runs")}
+                config = _resolve(experiment, values if seed is None else {**values, "seed": seed})
+                runs.append(PlannedRun(cell, config.seed, config, out / "runs" / f"{slug(cell)}__seed{config.seed}"))
+    if only and not runs:
+        known = sorted({cell_name(v, dict(zip(grid, p))) for v, _ in experiment.variants
+                        for p in itertools.product(*grid.values())})
+        raise ConfigError(f"--only {', '.join(only)}: no such cell in {experiment.source} (cells: {', '.join(known)})")
+    return runs
+
+
+def _resolve(experiment: Experiment, values: dict[str, Any]) -> ExperimentConfig:
+    try:
+        return load_config(experiment.base, settings=values)
+    except ConfigError as error:
+        raise ConfigError(f"{experiment.source}: {error}") from None
+
+
+def cell_name(variant: str, chosen: dict[str, Any]) -> str:
+    """``fedora``, ``fedora local_epochs=5``, ``no-decay fed-a``: the variant, the algorithm, then other fields."""
+    parts = [variant] if variant else []
+    if "algorithm" in chosen:
+        parts.append(str(chosen["algorithm"]))
+    parts += [f"{field}={_text(value)}" for field, value in chosen.items() if field != "algorithm"]
+    return " ".join(parts) or "default"
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, dict):
+        return ",".join(f"{k}{v}" for k, v in value.items())
+    return str(value)
+
+
+def slug(cell: str) -> str:
+    return SLUG_PATTERN.sub("_", cell)
+
+
+def run_state(run: PlannedRun) -> str:
+    """``finished`` / ``failed`` (a summary exists), ``partial`` (started, no summary) or ``new``; a run directory
+    whose config differs from the plan is refused, naming the fields."""
+    config_file = run.run_dir / "config.yaml"
+    if config_file.is_file():
+        recorded = yaml.safe_load(config_file.read_text()) or {}
+        planned = to_dict(run.config)
+        differing = [key for key, value in planned.items() if key not in PLACE_FIELDS and recorded.get(key) != value]
+        if differing:
+            raise ConfigError(f"{config_file}: this run was made with other values of field(s) {', '.join(differing)} "
+                              "than the experiment now gives; use another --out, or delete that run directory")
+    summary = run.run_dir / "summary.json"
+    if summary.is_file():
+        return str(json.loads(summary.read_text()).get("status", "finished"))
+    return "partial" if config_file.is_file() else "new"
+
+
+RunFunction = Callable[[ExperimentConfig, Path, str], None]
+
+
+def run_experiment(runs: list[PlannedRun], execute: RunFunction, on_result: Callable[[], None],
+                   progress: Callable[[str], None] = print) -> dict[str, int]:
+    """Run what is not done yet, in order; ``execute(config, run_dir, label)`` runs one (the CLI's own run
+    path; ``label`` prefixes its lines), ``on_result`` rewrites the report after each run. Returns the count of
+    runs by outcome."""
+    states = [run_state(run) for run in runs]  # every stale directory is refused before anything runs
+    todo = [run for run, state in zip(runs, states) if state in ("new", "partial")]
+    counts = {"skipped": len(runs) - len(todo), "finished": 0, "failed": 0}
+    progress(f"{len(runs)} runs in {len({run.cell for run in runs})} cells: {counts['skipped']} already done, "
+             f"{len(todo)} to run")
+    durations: list[float] = []
+    for index, run in enumerate(todo, start=1):
+        label = f"[{index}/{len(todo)}] {run.cell}, seed {run.seed}"
+        progress(f"{label}: {run.run_dir}")
+        started = time.monotonic()
+        execute(run.config, run.run_dir, label)
+        durations.append(time.monotonic() - started)
+        outcome = run_state(run)
+        counts["finished" if outcome == "finished" else "failed"] += 1
+        on_result()
+        remaining = len(todo) - index
+        eta = f"; about {_duration(remaining * sum(durations) / len(durations))} left" if remaining else ""
+        progress(f"{label}: {outcome} in {_duration(durations[-1])}{eta}")
+    return counts
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"

@@ -1,0 +1,295 @@
+"""``fedora report``: finished runs grouped into cells, their scores over seeds, and the figures.
+
+A cell is the runs that differ only in their seed (an experiment names its cells; loose runs are grouped
+by their config). For each cell: the final and the best normalized score of the federated (or baseline)
+policy as mean ± std over seeds (std over seeds, ddof 0, as CORL reports), the interquartile mean with
+a 95% stratified-bootstrap interval (rliable), the final success rate where the task has one, and the
+wall time. The individual baseline is also reported per behaviour level. Outputs, each written
+atomically: ``results.json``, ``report.md``, ``curves.png`` (mean line, std band over seeds) and, where
+FEDORA-style weights exist, ``weights_by_level.png`` (client weights and local decay averaged per
+behaviour level, the paper's Fig. 10).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+import yaml
+from matplotlib import pyplot as plt
+from rliable import library as rly
+from rliable import metrics as rly_metrics
+
+from common.files import write_json, write_with
+from common.runs.config import ConfigError
+from common.runs.recorder import read_metrics
+from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
+
+matplotlib.use("Agg")
+
+# Fields that differ between the seeds of one cell, or only say where a run lives.
+PER_RUN_FIELDS = ("seed", "output_dir", "data_dir", "partition_dir")
+BOOTSTRAP_REPS = 2000
+
+
+@dataclass(frozen=True)
+class FinishedRun:
+    run_dir: Path
+    config: dict[str, Any]
+    summary: dict[str, Any]
+    rows: list[dict[str, Any]]
+
+    @property
+    def seed(self) -> int:
+        return int(self.config["seed"])
+
+    def curve(self, column: str = "normalized_score") -> dict[int, float]:
+        return {int(row["round"]): float(row[column]) for row in self.rows if isinstance(row.get(column), float | int)}
+
+
+def find_runs(paths: Sequence[Path]) -> list[FinishedRun]:
+    """Every run directory with a summary among ``paths`` (runs, or directories holding runs at any depth)."""
+    found: dict[Path, FinishedRun] = {}
+    for path in map(Path, paths):
+        if not path.is_dir():
+            raise ConfigError(f"{path}: no such run or experiment directory")
+        candidates = [path] if (path / "summary.json").is_file() else sorted(
+            summary.parent for summary in path.rglob("summary.json"))
+        for run_dir in candidates:
+            found.setdefault(run_dir.resolve(), load_run(run_dir))
+    if not found:
+        raise ConfigError(f"{', '.join(map(str, paths))}: no finished run (a run directory has summary.json)")
+    return list(found.values())
+
+
+def load_run(run_dir: Path) -> FinishedRun:
+    config_file = run_dir / "config.yaml"
+    if not config_file.is_file():
+        raise ConfigError(f"{run_dir}: has summary.json but no config.yaml")
+    return FinishedRun(run_dir, yaml.safe_load(config_file.read_text()) or {},
+                       json.loads((run_dir / "summary.json").read_text()), read_metrics(run_dir / "metrics.csv"))
+
+
+def group_cells(runs: list[FinishedRun]) -> dict[str, list[FinishedRun]]:
+    """Runs grouped by their config without the per-run fields, named by the config's ``name`` (an experiment
+    writes ``<experiment>/<cell>``), made unique by the fields that tell same-named groups apart."""
+    groups: dict[str, list[FinishedRun]] = {}
+    for run in sorted(runs, key=lambda r: (str(r.config.get("name")), r.seed)):
+        key = json.dumps({k: v for k, v in run.config.items() if k not in PER_RUN_FIELDS}, sort_keys=True)
+        groups.setdefault(key, []).append(run)
+    named: dict[str, list[FinishedRun]] = {}
+    for members in groups.values():
+        config = members[0].config
+        name = str(config.get("name", "run")).split("/", 1)[-1]
+        same_name = [g[0].config for g in groups.values() if str(g[0].config.get("name")) == str(config.get("name"))]
+        if len(same_name) > 1:
+            differing = sorted(k for k in config if k not in PER_RUN_FIELDS and any(o.get(k) != config[k]
+                                                                                     for o in same_name))
+            name += " (" + ", ".join(f"{k}={config[k]}" for k in differing) + ")"
+        named[name] = sorted(members, key=lambda r: r.seed)
+    return named
+
+
+def stats(per_seed: dict[int, float]) -> dict[str, Any]:
+    values = np.array(list(per_seed.values()), dtype=np.float64)
+    return {"mean": float(values.mean()), "std": float(values.std()), "per_seed": {str(k): v for k, v in
+                                                                                   per_seed.items()}}
+
+
+def iqm_interval(values: Sequence[float]) -> dict[str, float]:
+    """IQM over seeds with its 95% stratified-bootstrap interval (rliable)."""
+    scores = np.asarray(values, dtype=np.float64)[:, None]  # runs x tasks
+    point, interval = rly.get_interval_estimates({"cell": scores}, lambda x: np.array([rly_metrics.aggregate_iqm(x)]),
+                                                 reps=BOOTSTRAP_REPS)
+    return {"iqm": float(point["cell"][0]), "low": float(interval["cell"][0][0]), "high": float(interval["cell"][1][0])}
+
+
+def cell_result(name: str, runs: list[FinishedRun]) -> dict[str, Any]:
+    finished = [run for run in runs if run.summary.get("status", "finished") == "finished"]
+    config = {k: v for k, v in runs[0].config.items() if k not in PER_RUN_FIELDS}
+    result: dict[str, Any] = {
+        "name": name,
+        "algorithm": config.get("algorithm"),
+        "task": config.get("task"),
+        "config": config,
+        "seeds": [run.seed for run in finished],
+        "failed_seeds": {str(run.seed): run.summary.get("reason", "") for run in runs if run not in finished},
+        "rounds": max((int(run.summary.get("rounds", 0)) for run in finished), default=0),
+        "wall_time_s": stats({run.seed: float(run.summary.get("wall_time_s", 0.0)) for run in runs}),
+        "run_dirs": [str(run.run_dir) for run in runs],
+    }
+    if not finished:
+        return result
+    result["final_normalized_score"] = stats({run.seed: float(run.summary["final_normalized_score"])
+                                              for run in finished})
+    result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan)
+                                             for run in finished})
+    result["final_normalized_score_iqm"] = iqm_interval([run.summary["final_normalized_score"] for run in finished])
+    if all(run.summary.get("reports_success") for run in finished):
+        result["final_success_rate"] = stats({run.seed: float(run.summary["final_success_rate"]) for run in finished})
+    levels = sorted({key.split("/", 1)[1] for run in finished for row in run.rows for key in row
+                     if key.startswith("normalized_score/")})
+    if levels:  # the individual baseline: each behaviour level's clients on their own
+        result["by_level"] = {level: {
+            "final_normalized_score": stats({run.seed: float(run.summary["final_normalized_score_by_level"][level])
+                                             for run in finished}),
+            "best_normalized_score": stats({run.seed: max(run.curve(f"normalized_score/{level}").values())
+                                            for run in finished}),
+        } for level in levels}
+    result["curve"] = mean_curve([run.curve() for run in finished])
+    weights = level_series(finished)
+    if weights:
+        result["weights_by_level"] = weights
+    return result
+
+
+def mean_curve(curves: list[dict[int, float]]) -> dict[str, list[float]]:
+    """Mean and std over seeds at the rounds every seed evaluated."""
+    rounds = sorted(set.intersection(*(set(curve) for curve in curves)))
+    values = np.array([[curve[r] for r in rounds] for curve in curves], dtype=np.float64)
+    return {"round": rounds, "mean": values.mean(0).tolist(), "std": values.std(0).tolist()}
+
+
+def level_series(runs: list[FinishedRun]) -> dict[str, dict[str, dict[str, list[float]]]]:
+    """For each of actor_weight and local_decay: per behaviour level, the mean over that level's clients in
+    each round, then mean over seeds (rounds in which every seed has the level)."""
+    series: dict[str, dict[str, dict[str, list[float]]]] = {}
+    for field in ("actor_weight", "local_decay"):
+        per_level: dict[str, list[dict[int, float]]] = {}
+        for run in runs:
+            levels = run.summary.get("client_levels") or {}
+            by_level: dict[str, dict[int, list[float]]] = {}
+            for row in run.rows:
+                for key, value in row.items():
+                    if key.startswith(f"{field}/") and isinstance(value, float | int):
+                        level = levels.get(key.split("/", 1)[1], "clients")
+                        by_level.setdefault(level, {}).setdefault(int(row["round"]), []).append(float(value))
+            for level, rounds in by_level.items():
+                per_level.setdefault(level, []).append({r: float(np.mean(v)) for r, v in rounds.items()})
+        series[field] = {level: mean_curve(curves) for level, curves in per_level.items() if len(curves) == len(runs)}
+    return series if any(series.values()) and _has_fedora_weights(runs) else {}
+
+
+def _has_fedora_weights(runs: list[FinishedRun]) -> bool:
+    return str(runs[0].config.get("weighting")) not in ("uniform", "dataset-size") or bool(
+        runs[0].config.get("local_decay"))
+
+
+def write_report(paths: Sequence[Path], out: Path, title: str, command: str, note: str = "",
+                 order: Sequence[str] = ()) -> dict[str, Any]:
+    """results.json, report.md and the figures for the runs under ``paths``, into ``out``; cells named in
+    ``order`` (an experiment's grid order) first, in that order, the rest by name."""
+    grouped = group_cells(find_runs(paths))
+    rank = {name: index for index, name in enumerate(order)}
+    names = sorted(grouped, key=lambda name: (rank.get(name, len(rank)), name))
+    cells = [cell_result(name, grouped[name]) for name in names]
+    results = {"title": title, "command": command, "note": note, "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+               "cells": cells}
+    out.mkdir(parents=True, exist_ok=True)
+    figures = [name for name, made in (("curves.png", plot_curves(cells, out / "curves.png")),
+                                       ("weights_by_level.png", plot_weights(cells, out / "weights_by_level.png")))
+               if made]
+    write_json(out / "results.json", results)
+    write_with(out / "report.md", lambda stream: stream.write(markdown(results, figures).encode()))
+    return results
+
+
+def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
+    lines = [f"# {results['title']}", "", f"Made by `{results['command']}` ({results['made']}).", ""]
+    if results.get("note"):
+        lines += [results["note"], ""]
+    lines += [results_table(results["cells"]), ""]
+    lines += [f"![{name}]({name})" for name in figures]
+    return "\n".join(lines) + "\n"
+
+
+def results_table(cells: list[dict[str, Any]]) -> str:
+    """One row per cell (and per behaviour level of the individual baseline): scores over seeds."""
+    success = any("final_success_rate" in cell for cell in cells)
+    header = ["cell", "seeds", "rounds", "final score", "best score", "final IQM [95% CI]"]
+    header += ["final success"] if success else []
+    header += ["wall time / run"]
+    rows = []
+    for cell in cells:
+        if "final_normalized_score" not in cell:
+            rows.append([cell["name"], "0 finished", "", "", "", ""] + ([""] if success else []) + [""])
+            continue
+        iqm = cell["final_normalized_score_iqm"]
+        row = [cell["name"], _seeds(cell), str(cell["rounds"]), _pm(cell["final_normalized_score"]),
+               _pm(cell["best_normalized_score"]), f"{iqm['iqm']:.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]"]
+        row += [_pm(cell["final_success_rate"], percent=True) if "final_success_rate" in cell else ""] if success else []
+        row += [f"{cell['wall_time_s']['mean']:.0f} s"]
+        rows.append(row)
+        for level, scores in cell.get("by_level", {}).items():
+            rows.append([f"{cell['name']} [{level} clients]", _seeds(cell), str(cell["rounds"]),
+                         _pm(scores["final_normalized_score"]), _pm(scores["best_normalized_score"]), ""]
+                        + ([""] if success else []) + [""])
+    return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+
+
+def _seeds(cell: dict[str, Any]) -> str:
+    text = str(len(cell["seeds"]))
+    return text + (f" ({len(cell['failed_seeds'])} failed)" if cell["failed_seeds"] else "")
+
+
+def _pm(values: dict[str, Any], percent: bool = False) -> str:
+    if percent:
+        return f"{values['mean']:.0%} ± {values['std']:.0%}"
+    return f"{values['mean']:.1f} ± {values['std']:.1f}"
+
+
+def _colour(cell: dict[str, Any], cells: list[dict[str, Any]], index: int) -> str | None:
+    """The algorithm's colour when no other cell shares the algorithm; else matplotlib's cycle."""
+    shared = sum(c["algorithm"] == cell["algorithm"] for c in cells) > 1
+    return f"C{index % 10}" if shared else ALGORITHM_COLOURS.get(str(cell["algorithm"]))
+
+
+def plot_curves(cells: list[dict[str, Any]], path: Path) -> bool:
+    drawn = [cell for cell in cells if cell.get("curve", {}).get("round")]
+    if not drawn:
+        return False
+    figure, axis = plt.subplots(figsize=(7, 4.5))
+    for index, cell in enumerate(drawn):
+        rounds, mean, std = (np.array(cell["curve"][key]) for key in ("round", "mean", "std"))
+        colour = _colour(cell, drawn, index)
+        axis.plot(rounds, mean, color=colour, label=f"{cell['name']} ({len(cell['seeds'])} seeds)")
+        axis.fill_between(rounds, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
+    axis.set(xlabel="round", ylabel="normalized score (mean, band: ± std over seeds)",
+             title=f"{drawn[0]['task']}: the learned policy over the rounds")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize="small")
+    _save(figure, path)
+    return True
+
+
+def plot_weights(cells: list[dict[str, Any]], path: Path) -> bool:
+    drawn = [cell for cell in cells if cell.get("weights_by_level")][:6]
+    if not drawn:
+        return False
+    figure, axes = plt.subplots(len(drawn), 2, figsize=(11, 3.2 * len(drawn)), squeeze=False)
+    for row, cell in zip(axes, drawn):
+        for axis, field, label in ((row[0], "actor_weight", "actor weight $w_i$"),
+                                   (row[1], "local_decay", "local-loss weight (decay)")):
+            for level, curve in cell["weights_by_level"].get(field, {}).items():
+                rounds, mean, std = (np.array(curve[key]) for key in ("round", "mean", "std"))
+                axis.plot(rounds, mean, color=LEVEL_COLOURS.get(level), label=level)
+                axis.fill_between(rounds, mean - std, mean + std, color=LEVEL_COLOURS.get(level), alpha=0.15,
+                                  linewidth=0)
+            axis.set(xlabel="round", ylabel=label, title=f"{cell['name']}: mean per level (band: ± std over seeds)")
+            axis.grid(alpha=0.3)
+        row[0].legend(fontsize="small")
+    _save(figure, path)
+    return True
+
+
+def _save(figure: Any, path: Path) -> None:
+    figure.tight_layout()
+    write_with(path, lambda stream: figure.savefig(stream, format="png", dpi=110))
+    plt.close(figure)

@@ -1,0 +1,224 @@
+"""Experiment grids, reports, and the appendix's extra baselines (reward weightings, data rebalancing)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.algorithm.aggregation import client_weights
+from common.algorithm.rebalancing import return_weighted_probabilities
+from common.data.transitions import TransitionDataset
+from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_yaml
+from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, plan_runs, run_state
+from common.runs.results import iqm_interval, results_table, stats
+
+FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+
+
+# --- reward-based weightings (appendix Fig. 16) ---
+
+def test_reward_average_and_normalized_weights_follow_the_appendix():
+    rewards = [3.6, 3.11, 3.6, 3.11]  # the appendix's expert and medium mean rewards: nearly uniform
+    average = client_weights([0.0] * 4, [5000] * 4, 0.1, "reward-average", mean_rewards=rewards)
+    np.testing.assert_allclose(average, np.array(rewards) / sum(rewards))
+    normalized = client_weights([0.0] * 4, [5000] * 4, 0.1, "reward-normalized", mean_rewards=rewards)
+    np.testing.assert_allclose(normalized, [0.5, 0.0, 0.5, 0.0])  # p_i = (R_i - R_min) / (R_max - R_min)
+    equal = client_weights([0.0] * 3, [1, 2, 3], 0.1, "reward-normalized", mean_rewards=[2.0] * 3)
+    np.testing.assert_allclose(equal, [1 / 3] * 3)
+    with pytest.raises(ValueError, match="positive mean rewards"):
+        client_weights([0.0] * 2, [1, 1], 0.1, "reward-average", mean_rewards=[1.0, -0.5])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(FINITE, min_size=1, max_size=30))
+def test_reward_normalized_weights_are_a_distribution_for_any_reported_rewards(rewards):
+    weights = client_weights([0.0] * len(rewards), [1] * len(rewards), 0.1, "reward-normalized", mean_rewards=rewards)
+    assert np.all(np.isfinite(weights)) and np.all(weights >= 0)
+    assert weights.sum() == pytest.approx(1.0)
+
+
+def test_reward_weightings_are_fedora_with_only_the_weights_changed():
+    for algorithm, weighting in (("fedora-ravg", "reward-average"), ("fedora-rc", "reward-normalized")):
+        preset = ALGORITHM_PRESETS[algorithm]
+        assert preset == {**ALGORITHM_PRESETS["fedora"], "weighting": weighting}
+    assert ALGORITHM_PRESETS["fedora-paper"] == {**ALGORITHM_PRESETS["fedora"], "previous_proximal": 0.0}
+
+
+# --- return-weighted rebalancing (appendix Fig. 15) ---
+
+def episodes_dataset(returns_and_lengths: list[tuple[float, int]]) -> TransitionDataset:
+    rewards, terminals = [], []
+    for episode_return, length in returns_and_lengths:
+        rewards += [episode_return / length] * length
+        terminals += [0.0] * (length - 1) + [1.0]
+    n = len(rewards)
+    zeros = np.zeros((n, 2), dtype=np.float32)
+    return TransitionDataset(zeros, zeros[:, :1], np.array(rewards, dtype=np.float32), zeros,
+                             np.array(terminals, dtype=np.float32), np.zeros(n, dtype=np.float32))
+
+
+def test_rebalancing_leans_to_the_better_episodes_and_keeps_every_transition():
+    data = episodes_dataset([(0.0, 3), (10.0, 2), (5.0, 4)])
+    p = return_weighted_probabilities(data, temperature=0.1)
+    assert p.sum() == pytest.approx(1.0) and np.all(p > 0)
+    worst, best, middle = p[0], p[3], p[5]
+    assert best / worst == pytest.approx(np.exp(1.0 / 0.1))
+    assert middle / worst == pytest.approx(np.exp(0.5 / 0.1), rel=1e-5)
+    np.testing.assert_allclose(return_weighted_probabilities(data, temperature=1e9), np.full(9, 1 / 9))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(FINITE, st.integers(1, 20)), min_size=1, max_size=15), st.floats(1e-3, 1e3))
+def test_rebalancing_is_a_distribution_for_any_episode_returns(episodes, temperature):
+    data = episodes_dataset(episodes)
+    p = return_weighted_probabilities(data, temperature)
+    assert np.all(np.isfinite(p)) and np.all(p >= 0) and p.sum() == pytest.approx(1.0)
+    best_episode = int(np.argmax(data.episode_returns()))
+    assert p[sum(length for _, length in episodes[:best_episode])] == p.max()
+
+
+def test_offline_baselines_take_their_own_budget_or_a_clients_k():
+    default = load_config("pendulum", ["algorithm=centralized"])
+    assert offline_steps_per_round(default) == 20 * (2000 // 256)
+    budget = load_config("pendulum", ["algorithm=centralized", "offline_steps=500000", "rounds=30"])
+    assert offline_steps_per_round(budget) == 16667
+
+
+# --- experiment files ---
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_every_packaged_experiment_plans_into_valid_configs(tmp_path):
+    files = sorted(PACKAGED_EXPERIMENTS.glob("*.yaml"))
+    assert len(files) >= 15
+    for file in files:
+        experiment = load_experiment(file.stem)
+        runs = plan_runs(experiment, tmp_path / file.stem)
+        assert runs and all(run.config.engine == "batched" for run in runs)
+        assert len({run.run_dir for run in runs}) == len(runs), file
+        assert experiment.note, f"{file}: says whether it ran here and how long it takes"
+
+
+def test_a_field_is_set_by_base_then_set_then_cell_then_grid_then_the_command_line(tmp_path):
+    experiment = load_experiment(write(tmp_path / "e.yaml", """
+name: order
+base: pendulum
+set: {rounds: 7, local_epochs: 3, decay_rate: 0.9}
+cells: [{name: fast, set: {local_epochs: 2, tau: 0.01}}, {name: slow, set: {}}]
+grid: {algorithm: [fedora, fed-a], tau: [0.02], seed: [4, 5]}
+"""))
+    runs = plan_runs(experiment, tmp_path / "out", overrides=["decay_rate=0.5"])
+    assert [(run.cell, run.seed) for run in runs[:4]] == [("fast fedora tau=0.02", 4), ("fast fed-a tau=0.02", 4),
+                                                          ("slow fedora tau=0.02", 4), ("slow fed-a tau=0.02", 4)]
+    first = runs[0].config
+    assert (first.rounds, first.local_epochs, first.tau, first.decay_rate) == (7, 2, 0.02, 0.5)
+    assert first.transitions_per_client == 2000 and first.task == "pendulum"  # from the base config
+    assert runs[2].config.local_epochs == 3
+    assert runs[0].run_dir == tmp_path / "out" / "runs" / "fast_fedora_tau=0.02__seed4"
+    assert [run.seed for run in plan_runs(experiment, tmp_path / "o", seeds=[9])] == [9] * 4
+    only = plan_runs(experiment, tmp_path / "o", only=["slow fed-a tau=0.02"])
+    assert [(run.cell, run.seed) for run in only] == [("slow fed-a tau=0.02", 4), ("slow fed-a tau=0.02", 5)]
+    with pytest.raises(ConfigError, match="no such cell.*cells: fast fed-a"):
+        plan_runs(experiment, tmp_path / "o", only=["nope"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("name: x\nbogus: 1\n", "unknown key\\(s\\) bogus"),
+    ("name: x\ngrid: {algorithm: fedora}\n", "grid field 'algorithm' = 'fedora'; expected a non-empty list"),
+    ("name: x\ngrid: {rounds_: [1]}\n", "unknown field\\(s\\) rounds_"),
+    ("name: x y\n", "key 'name'"),
+    ("name: x\ncells: [{name: a, set: {}}, {name: a}]\n", "repeated names \\['a'\\]"),
+    ("name: x\ngrid: {algorithm: [fedora, nope]}\n", "field 'algorithm' = 'nope'"),
+])
+def test_a_bad_experiment_file_is_one_error_naming_the_file_and_key(tmp_path, text, message):
+    path = write(tmp_path / "bad.yaml", text)
+    with pytest.raises(ConfigError, match=message) as error:
+        plan_runs(load_experiment(path), tmp_path / "out")
+    assert str(path) in str(error.value)
+
+
+def test_a_run_directory_made_with_other_settings_is_refused_naming_the_fields(tmp_path):
+    experiment = load_experiment(write(tmp_path / "e.yaml", "name: e\nbase: pendulum\ngrid: {seed: [0]}\n"))
+    (run,) = plan_runs(experiment, tmp_path / "out")
+    assert run_state(run) == "new"
+    run.run_dir.mkdir(parents=True)
+    (run.run_dir / "config.yaml").write_text(to_yaml(dataclasses.replace(run.config, rounds=run.config.rounds + 1)))
+    with pytest.raises(ConfigError, match="other values of field\\(s\\) rounds"):
+        run_state(run)
+
+
+# --- results ---
+
+def test_scores_over_seeds_and_their_iqm_interval():
+    summary = stats({0: 10.0, 1: 20.0, 2: 30.0, 3: 100.0})
+    assert summary["mean"] == 40.0 and summary["std"] == pytest.approx(np.std([10, 20, 30, 100]))
+    interval = iqm_interval([10.0, 20.0, 30.0, 100.0])
+    assert interval["iqm"] == pytest.approx(25.0)  # the middle half: 20 and 30
+    assert interval["low"] <= interval["iqm"] <= interval["high"]
+
+
+# --- a real grid, end to end through the CLI ---
+
+TINY = """
+name: tiny
+base: pendulum
+set: {rounds: 2, eval_every: 1, eval_episodes: 1, final_eval_episodes: 1, local_epochs: 1,
+      transitions_per_client: 300, hidden_sizes: [16, 16], batch_size: 64,
+      client_mix: {expert: 1, degraded: 1}}
+grid: {algorithm: [fedora-rc, td3bc-rb, individual], seed: [0, 1]}
+note: a tiny grid
+"""
+
+
+def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
+    env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
+    file, out = write(tmp_path / "tiny.yaml", TINY), tmp_path / "out"
+    first = fedora("experiment", str(file), "--out", str(out), env=env)
+    assert first.returncode == 0, first.stderr
+    assert "6 runs in 3 cells: 0 already done, 6 to run" in first.stdout
+    results = json.loads((out / "results.json").read_text())
+    cells = {cell["name"]: cell for cell in results["cells"]}
+    assert set(cells) == {"fedora-rc", "td3bc-rb", "individual"}
+    for cell in cells.values():
+        assert cell["seeds"] == [0, 1] and cell["config"]["rounds"] == 2
+        for key in ("final_normalized_score", "best_normalized_score"):
+            per_seed = cell[key]["per_seed"]
+            assert set(per_seed) == {"0", "1"} and cell[key]["mean"] == pytest.approx(np.mean(list(per_seed.values())))
+        assert cell["best_normalized_score"]["mean"] >= cell["final_normalized_score"]["mean"] - 1e-9
+    summary = json.loads((out / "runs" / "fedora-rc__seed1" / "summary.json").read_text())
+    assert cells["fedora-rc"]["final_normalized_score"]["per_seed"]["1"] == summary["final_normalized_score"]
+    assert set(cells["individual"]["by_level"]) == {"expert", "degraded"}
+    metrics = (out / "runs" / "fedora-rc__seed0" / "metrics.csv").read_text().splitlines()
+    assert "dataset_mean_reward/client-000" in metrics[0]
+    report = (out / "report.md").read_text()
+    assert "a tiny grid" in report and "| individual [expert clients] | 2 |" in report
+    assert (out / "curves.png").stat().st_size > 0 and (out / "weights_by_level.png").stat().st_size > 0
+
+    (out / "runs" / "td3bc-rb__seed1" / "summary.json").unlink()  # as if that run had been interrupted
+    again = fedora("experiment", str(file), "--out", str(out), env=env)
+    assert again.returncode == 0, again.stderr
+    assert "5 already done, 1 to run" in again.stdout and "[1/1] td3bc-rb, seed 1" in again.stdout
+
+    report_out = tmp_path / "report"
+    made = fedora("report", str(out / "runs" / "individual__seed0"), str(out / "runs" / "individual__seed1"),
+                  "--out", str(report_out), env=env)
+    assert made.returncode == 0, made.stderr
+    assert json.loads((report_out / "results.json").read_text())["cells"][0]["seeds"] == [0, 1]
+    assert results_table(json.loads((report_out / "results.json").read_text())["cells"]) in made.stdout
