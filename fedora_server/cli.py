@@ -46,7 +46,7 @@ from common.runs.datasets import (
 from common.runs.engine import run_batched_federation
 from common.runs.experiment import load_experiment, plan_runs, run_experiment, run_state
 from common.runs.recorder import write_resolved_config
-from common.runs.results import results_table, write_report
+from common.runs.results import results_table, update_readme, write_report
 from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
@@ -114,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", type=Path, default=None,
                         help="where to write the report (default: the single DIR given, else ./report)")
     report.add_argument("--title", default=None, help="the report's title (default: the directory's name)")
+    report.add_argument("--readme", type=Path, default=None, metavar="README.md",
+                        help="afterwards rewrite that file's '<!-- fedora report: DIR -->' blocks from DIR/results.json")
 
     bench = commands.add_parser(
         "bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets, batch 256, |D_i| 5000)")
@@ -204,7 +206,7 @@ def experiment_command(args: argparse.Namespace) -> int:
     runs = plan_runs(experiment, out, args.overrides, args.seeds, args.only)
     command = " ".join(["fedora experiment", str(args.file), *[f"--set {o}" for o in args.overrides],
                         *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
-                        *[f"--only '{cell}'" for cell in args.only]])
+                        *[f"--only '{cell}'" for cell in args.only], *([f"--out {args.out}"] if args.out else [])])
     if args.list:
         for run in runs:
             print(f"{run_state(run):>8}  {run.cell}, seed {run.seed}: {run.run_dir}")
@@ -236,6 +238,9 @@ def report_command(args: argparse.Namespace) -> int:
     results = write_report(args.paths, out, args.title or out.resolve().name, command)
     print(results_table(results["cells"]))
     print(f"\nreport: {out / 'report.md'}")
+    if args.readme is not None:
+        for directory in update_readme(args.readme, args.readme.resolve().parent):
+            print(f"{args.readme}: table of {directory} rewritten")
     return 0
 
 

@@ -19,7 +19,7 @@ from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.transitions import TransitionDataset
 from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_yaml
 from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, plan_runs, run_state
-from common.runs.results import iqm_interval, results_table, stats
+from common.runs.results import README_BLOCK, iqm_interval, readme_block, results_table, stats
 
 FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
@@ -222,3 +222,12 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     assert made.returncode == 0, made.stderr
     assert json.loads((report_out / "results.json").read_text())["cells"][0]["seeds"] == [0, 1]
     assert results_table(json.loads((report_out / "results.json").read_text())["cells"]) in made.stdout
+
+
+def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make():
+    root = Path(__file__).resolve().parents[1]
+    blocks = list(README_BLOCK.finditer((root / "README.md").read_text()))
+    assert blocks, "the README shows results through `fedora report --readme README.md` blocks"
+    for block in blocks:
+        results = json.loads((root / block["dir"] / "results.json").read_text())
+        assert block["body"] == readme_block(results), f"README block {block['dir']}: run `fedora report ... --readme README.md`"

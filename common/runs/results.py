@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -232,6 +233,32 @@ def results_table(cells: list[dict[str, Any]]) -> str:
                          _pm(scores["final_normalized_score"]), _pm(scores["best_normalized_score"]), ""]
                         + ([""] if success else []) + [""])
     return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+
+
+README_BLOCK = re.compile(r"(<!-- fedora report: (?P<dir>\S+) -->\n)(?P<body>.*?)(<!-- /fedora report -->)", re.S)
+
+
+def readme_block(results: dict[str, Any]) -> str:
+    """What a README shows of a report: the command that made it and its table."""
+    return f"`{results['command']}`\n\n{results_table(results['cells'])}\n"
+
+
+def update_readme(readme: Path, root: Path) -> list[str]:
+    """Rewrite every ``<!-- fedora report: DIR -->`` ... ``<!-- /fedora report -->`` block of ``readme`` from
+    DIR/results.json (DIR relative to ``root``); returns the DIRs it rewrote."""
+    text = readme.read_text()
+    rewritten: list[str] = []
+
+    def fill(match: re.Match) -> str:
+        results_file = root / match["dir"] / "results.json"
+        if not results_file.is_file():
+            raise ConfigError(f"{readme}: block 'fedora report: {match['dir']}' names no results ({results_file})")
+        rewritten.append(match["dir"])
+        return match.group(1) + readme_block(json.loads(results_file.read_text())) + match.group(4)
+
+    updated = README_BLOCK.sub(fill, text)
+    write_with(readme, lambda stream: stream.write(updated.encode()))
+    return rewritten
 
 
 def _seeds(cell: dict[str, Any]) -> str:
