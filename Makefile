@@ -6,13 +6,17 @@ STAMP := $(VENV)/.installed-stamp
 TORCH ?= torch==2.13.0
 ARGS ?=
 
-.PHONY: run test bench
+.PHONY: run test bench d3rlpy
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet "$(TORCH)"
 	$(VENV)/bin/pip install --quiet -e ".[test]"
+	$(VENV)/bin/pip install --quiet --no-deps -r fedora_tools/d3rlpy-requirements.txt
 	touch $(STAMP)
+
+# CQL and IQL (algorithm=cql|iql) through d3rlpy, without its gymnasium pin; make test installs it too.
+d3rlpy: $(STAMP)
 
 run: $(STAMP)
 	$(VENV)/bin/fedora run $(ARGS)

@@ -183,7 +183,9 @@ def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, cons
     check_partition(config, partition)
     reference_returns(config)
     try:
-        if not config.federated:
+        if config.algorithm in ("cql", "iql"):
+            run_d3rlpy(config, run_dir, partition, console)
+        elif not config.federated:
             run_offline_baseline(config, run_dir, partition, progress=console.line)
         elif config.engine == "batched":
             if processes:
@@ -198,6 +200,15 @@ def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, cons
     finally:
         console.close()
     return 0
+
+
+def run_d3rlpy(config: ExperimentConfig, run_dir: Path, partition: Path, console: RunConsole) -> None:
+    try:  # an optional library, installed apart (it pins an older gymnasium)
+        from fedora_tools.d3rlpy_baselines import run_d3rlpy_baseline
+    except ModuleNotFoundError as error:
+        raise ConfigError(f"field 'algorithm' = {config.algorithm!r} needs d3rlpy ({error}): run `make d3rlpy`, or "
+                          "pip install --no-deps -r fedora_tools/d3rlpy-requirements.txt") from None
+    run_d3rlpy_baseline(config, run_dir, partition, progress=console.line)
 
 
 def experiment_command(args: argparse.Namespace) -> int:

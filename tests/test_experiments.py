@@ -231,3 +231,18 @@ def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make
     for block in blocks:
         results = json.loads((root / block["dir"] / "results.json").read_text())
         assert block["body"] == readme_block(results), f"README block {block['dir']}: run `fedora report ... --readme README.md`"
+
+
+@pytest.mark.parametrize("algorithm", ["cql", "iql"])
+def test_cql_and_iql_train_on_the_pooled_data_through_d3rlpy(tmp_path, algorithm):
+    pytest.importorskip("d3rlpy", reason="d3rlpy is installed apart: make d3rlpy")
+    env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
+    done = fedora("run", "pendulum", "--set", f"algorithm={algorithm}", "--set", "rounds=2", "--set", "eval_every=1",
+                  "--set", "offline_steps=20", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1",
+                  "--set", "transitions_per_client=300", "--set", f"output_dir={tmp_path / 'runs'}", env=env)
+    assert done.returncode == 0, done.stderr
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "finished" and summary["steps_per_round"] == 10
+    assert summary["library"].startswith("d3rlpy ") and np.isfinite(summary["final_normalized_score"])
+    assert "Gym has been unmaintained" not in done.stderr

@@ -32,7 +32,8 @@ PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: 
 
 FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "fed-a", "fed-ac", "fed-ac-prox",
                         "hdafl")
-OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual")  # no federation: trained in one process
+# No federation: trained in one process. cql and iql come from d3rlpy (fedora_tools/d3rlpy_baselines.py).
+OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", "cql", "iql")
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
@@ -146,6 +147,9 @@ ALGORITHM_PRESETS.update({
     # Appendix, Fig. 15: centralized TD3-BC sampling whole-episode-return-weighted batches (Yue et al. 2023)
     "td3bc-rb": {**_TD3_BC, "weighting": "uniform"},
     "individual": {**_TD3_BC, "weighting": "uniform"},
+    # Appendix, Fig. 14: other offline RL algorithms on the pooled data
+    "cql": {**_TD3_BC, "weighting": "uniform"},
+    "iql": {**_TD3_BC, "weighting": "uniform"},
 })
 
 
