@@ -177,7 +177,7 @@ base: pendulum
 set: {rounds: 2, eval_every: 1, eval_episodes: 1, final_eval_episodes: 1, local_epochs: 1,
       transitions_per_client: 300, hidden_sizes: [16, 16], batch_size: 64,
       client_mix: {expert: 1, degraded: 1}}
-grid: {algorithm: [fedora-rc, td3bc-rb, individual], seed: [0, 1]}
+grid: {algorithm: [fedora-rc, td3bc-rb, individual, cql, iql], seed: [0, 1]}
 note: a tiny grid
 """
 
@@ -192,10 +192,11 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     file, out = write(tmp_path / "tiny.yaml", TINY), tmp_path / "out"
     first = fedora("experiment", str(file), "--out", str(out), env=env)
     assert first.returncode == 0, first.stderr
-    assert "6 runs in 3 cells: 0 already done, 6 to run" in first.stdout
+    assert "10 runs in 5 cells: 0 already done, 10 to run" in first.stdout
+    assert "Gym has been unmaintained" not in first.stderr  # d3rlpy's old gym stays quiet
     results = json.loads((out / "results.json").read_text())
     cells = {cell["name"]: cell for cell in results["cells"]}
-    assert set(cells) == {"fedora-rc", "td3bc-rb", "individual"}
+    assert list(cells) == ["fedora-rc", "td3bc-rb", "individual", "cql", "iql"]  # the file's order
     for cell in cells.values():
         assert cell["seeds"] == [0, 1] and cell["config"]["rounds"] == 2
         for key in ("final_normalized_score", "best_normalized_score"):
@@ -205,6 +206,9 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     summary = json.loads((out / "runs" / "fedora-rc__seed1" / "summary.json").read_text())
     assert cells["fedora-rc"]["final_normalized_score"]["per_seed"]["1"] == summary["final_normalized_score"]
     assert set(cells["individual"]["by_level"]) == {"expert", "degraded"}
+    for algorithm in ("cql", "iql"):  # d3rlpy's, on the pooled data
+        summary = json.loads((out / "runs" / f"{algorithm}__seed0" / "summary.json").read_text())
+        assert summary["library"].startswith("d3rlpy ") and summary["steps_per_round"] == 4
     metrics = (out / "runs" / "fedora-rc__seed0" / "metrics.csv").read_text().splitlines()
     assert "dataset_mean_reward/client-000" in metrics[0]
     report = (out / "report.md").read_text()
@@ -214,7 +218,7 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     (out / "runs" / "td3bc-rb__seed1" / "summary.json").unlink()  # as if that run had been interrupted
     again = fedora("experiment", str(file), "--out", str(out), env=env)
     assert again.returncode == 0, again.stderr
-    assert "5 already done, 1 to run" in again.stdout and "[1/1] td3bc-rb, seed 1" in again.stdout
+    assert "9 already done, 1 to run" in again.stdout and "[1/1] td3bc-rb, seed 1" in again.stdout
 
     report_out = tmp_path / "report"
     made = fedora("report", str(out / "runs" / "individual__seed0"), str(out / "runs" / "individual__seed1"),
@@ -233,16 +237,14 @@ def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make
         assert block["body"] == readme_block(results), f"README block {block['dir']}: run `fedora report ... --readme README.md`"
 
 
-@pytest.mark.parametrize("algorithm", ["cql", "iql"])
-def test_cql_and_iql_train_on_the_pooled_data_through_d3rlpy(tmp_path, algorithm):
-    pytest.importorskip("d3rlpy", reason="d3rlpy is installed apart: make d3rlpy")
+
+def test_an_experiment_can_run_its_cells_through_flower(tmp_path):
     env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
-    done = fedora("run", "pendulum", "--set", f"algorithm={algorithm}", "--set", "rounds=2", "--set", "eval_every=1",
-                  "--set", "offline_steps=20", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1",
-                  "--set", "transitions_per_client=300", "--set", f"output_dir={tmp_path / 'runs'}", env=env)
+    file = write(tmp_path / "flower.yaml", TINY.replace("name: tiny", "name: through-flower").replace(
+        "client_mix: {expert: 1, degraded: 1}}", "client_mix: {expert: 1, degraded: 1}, engine: flower, rounds: 1}")
+        .replace("[fedora-rc, td3bc-rb, individual, cql, iql], seed: [0, 1]", "[fedora], seed: [3]"))
+    done = fedora("experiment", str(file), "--out", str(tmp_path / "out"), env=env)
     assert done.returncode == 0, done.stderr
-    (run_dir,) = (tmp_path / "runs").iterdir()
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["status"] == "finished" and summary["steps_per_round"] == 10
-    assert summary["library"].startswith("d3rlpy ") and np.isfinite(summary["final_normalized_score"])
-    assert "Gym has been unmaintained" not in done.stderr
+    run_dir = tmp_path / "out" / "runs" / "fedora__seed3"
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "finished"
+    assert (run_dir / "logs" / "flower.log").stat().st_size > 0  # Flower's simulation ran it
