@@ -29,7 +29,7 @@ from rliable import library as rly
 from rliable import metrics as rly_metrics
 
 from common.files import write_json, write_with
-from common.runs.config import ConfigError
+from common.runs.config import ALGORITHM_PRESETS, ConfigError
 from common.runs.recorder import read_metrics
 from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
 
@@ -38,6 +38,7 @@ matplotlib.use("Agg")
 # Fields that differ between the seeds of one cell, or only say where a run lives.
 PER_RUN_FIELDS = ("seed", "output_dir", "data_dir", "partition_dir")
 BOOTSTRAP_REPS = 2000
+PRESET_SWITCHES = {switch for preset in ALGORITHM_PRESETS.values() for switch in preset}
 
 
 @dataclass(frozen=True)
@@ -91,8 +92,9 @@ def group_cells(runs: list[FinishedRun]) -> dict[str, list[FinishedRun]]:
         name = str(config.get("name", "run")).split("/", 1)[-1]
         same_name = [g[0].config for g in groups.values() if str(g[0].config.get("name")) == str(config.get("name"))]
         if len(same_name) > 1:
-            differing = sorted(k for k in config if k not in PER_RUN_FIELDS and any(o.get(k) != config[k]
-                                                                                     for o in same_name))
+            differing = [k for k in config if k not in PER_RUN_FIELDS and any(o.get(k) != config[k] for o in same_name)]
+            if "algorithm" in differing:  # the algorithm names its preset's switches too
+                differing = [k for k in differing if k not in PRESET_SWITCHES]
             name += " (" + ", ".join(f"{k}={config[k]}" for k in differing) + ")"
         named[name] = sorted(members, key=lambda r: r.seed)
     return named
