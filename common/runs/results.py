@@ -4,7 +4,7 @@ A cell is the runs that differ only in their seed (an experiment names its cells
 by their config). For each cell: the final and the best normalized score of the federated (or baseline)
 policy as mean ± std over seeds (std over seeds, ddof 0, as CORL reports), the interquartile mean with
 a 95% stratified-bootstrap interval (rliable), the final success rate where the task has one, and the
-wall time. The individual baseline is also reported per behaviour level. Outputs, each written
+wall time (the sum of its rounds' ``round_wall_s``). The individual baseline is also reported per behaviour level. Outputs, each written
 atomically: ``results.json``, ``report.md``, ``curves.png`` (mean line, std band over seeds) and, where
 FEDORA-style weights exist, ``weights_by_level.png`` (client weights and local decay averaged per
 behaviour level, the paper's Fig. 10).
@@ -51,6 +51,10 @@ class FinishedRun:
     @property
     def seed(self) -> int:
         return int(self.config["seed"])
+
+    def round_seconds(self) -> float:
+        """The run's rounds' wall time (metrics.csv ``round_wall_s``), which a resumed run keeps whole."""
+        return float(sum(float(row.get("round_wall_s", 0.0)) for row in self.rows))
 
     def curve(self, column: str = "normalized_score") -> dict[int, float]:
         return {int(row["round"]): float(row[column]) for row in self.rows if isinstance(row.get(column), float | int)}
@@ -125,7 +129,7 @@ def cell_result(name: str, runs: list[FinishedRun]) -> dict[str, Any]:
         "seeds": [run.seed for run in finished],
         "failed_seeds": {str(run.seed): run.summary.get("reason", "") for run in runs if run not in finished},
         "rounds": max((int(run.summary.get("rounds", 0)) for run in finished), default=0),
-        "wall_time_s": stats({run.seed: float(run.summary.get("wall_time_s", 0.0)) for run in runs}),
+        "wall_time_s": stats({run.seed: run.round_seconds() for run in runs}),
         "run_dirs": [str(run.run_dir) for run in runs],
     }
     if not finished:
