@@ -1,13 +1,18 @@
 # One image for every FEDORA container: SuperLink, SuperNode and the ServerApp / ClientApp
 # runtimes (flower-superexec). Build it through compose, which passes the versions pinned in
 # docker/.env:  docker compose -f docker/compose.yml build
-# The build context is the repository root (see docker/Dockerfile.dockerignore).
+# The build context is the repository root; /.dockerignore keeps .git, keys, certificates, docker/.env
+# and volumes out of it with either builder (BuildKit or the classic one).
 ARG PYTHON_IMAGE
 FROM ${PYTHON_IMAGE}
 
 ARG FLWR_VERSION
 ARG TORCH_VERSION
 ARG TORCH_INDEX_URL
+# Where pip finds everything else (docker/.env: PyPI); both are read by pip from the environment.
+# make compose-smoke points them at a local wheelhouse on the build network.
+ARG PIP_INDEX_URL
+ARG PIP_TRUSTED_HOST
 # The default user; compose runs the containers as the host user that owns the mounted files.
 ARG APP_UID=49999
 
@@ -28,19 +33,21 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION=1
 
 # torch first, from its own index, so the CPU (or CUDA) build is the one that stays installed.
-RUN python -m pip install "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX_URL}"
+RUN python -m pip install --no-deps "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX_URL}"
 
-# The project's dependencies from pyproject.toml, without Flower's simulation extra (Ray): containers
-# use the deployment runtime only. This layer stays cached until pyproject.toml changes.
-COPY pyproject.toml /tmp/fedora-pyproject.toml
-RUN python -c "import re, tomllib; deps = tomllib.load(open('/tmp/fedora-pyproject.toml', 'rb'))['project']['dependencies']; print('\n'.join(d for d in deps if not re.match(r'(flwr|torch)\b', d)))" \
-        > /tmp/fedora-requirements.txt \
-    && python -m pip install "flwr==${FLWR_VERSION}" -r /tmp/fedora-requirements.txt \
-    && rm /tmp/fedora-pyproject.toml /tmp/fedora-requirements.txt
+# Everything else pinned in docker/requirements.lock (made from the tested .venv by
+# docker/lock-requirements.sh), without Flower's simulation extra (Ray): containers use the
+# deployment runtime only. --no-deps: an unpinned dependency fails pip check instead of floating.
+COPY docker/requirements.lock /tmp/fedora-requirements.lock
+RUN grep -qx "flwr==${FLWR_VERSION}" /tmp/fedora-requirements.lock \
+        || { echo "docker/requirements.lock does not pin flwr==${FLWR_VERSION}: run make docker-lock" >&2; exit 1; } \
+    && python -m pip install --no-deps -r /tmp/fedora-requirements.lock \
+    && python -m pip check \
+    && rm /tmp/fedora-requirements.lock
 
 WORKDIR /app/src
 COPY . /app/src
-RUN python -m pip install --no-deps /app/src \
+RUN python -m pip install --no-deps --no-build-isolation /app/src \
     && useradd --uid "${APP_UID}" --home-dir /tmp --no-create-home --shell /usr/sbin/nologin app \
     && mkdir -p /app/state /app/data /app/runs /app/certs \
     && chown app:app /app/state /app/data /app/runs

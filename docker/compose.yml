@@ -19,14 +19,17 @@ x-fedora: &fedora
 x-supernode: &supernode
   <<: *fedora
   entrypoint: ["flower-supernode"]
-  restart: on-failure
+  # Back after a crash (measured: a SuperNode SIGKILLed by the host is restarted and, with TLS, admitted
+  # again once its old heartbeat expired). No policy restarts a container after `docker kill` or
+  # `docker stop`: Docker counts those as manual stops (`docker compose start` brings it back).
+  restart: unless-stopped
   depends_on:
     - superlink
 
 x-clientapp: &clientapp
   <<: *fedora
   entrypoint: ["flower-superexec"]
-  restart: on-failure
+  restart: unless-stopped
 
 services:
   superlink:
@@ -39,6 +42,8 @@ services:
         FLWR_VERSION: ${FLWR_VERSION:?set in docker/.env}
         TORCH_VERSION: ${TORCH_VERSION:?set in docker/.env}
         TORCH_INDEX_URL: ${TORCH_INDEX_URL:?set in docker/.env}
+        PIP_INDEX_URL: ${PIP_INDEX_URL:?set in docker/.env}
+        PIP_TRUSTED_HOST: ${PIP_TRUSTED_HOST-}  # an http:// index needs its host here (make compose-smoke)
     entrypoint: ["flower-superlink"]
     command:
       - --insecure
@@ -53,7 +58,7 @@ services:
       - "127.0.0.1:9091:9091"  # insecure: this machine only; compose-tls.yml publishes it to the network
     networks:
       - federation
-    restart: on-failure
+    restart: unless-stopped
 
   serverapp:
     <<: *fedora
@@ -66,7 +71,7 @@ services:
       - ${FEDORA_VOLUMES:-./volumes}/runs:/app/runs
     networks:
       - federation
-    restart: on-failure
+    restart: unless-stopped
     depends_on:
       - superlink
 
