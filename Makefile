@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 TORCH ?= torch==2.13.0
 ARGS ?=
 
-.PHONY: run test bench
+.PHONY: run test bench compose-smoke docker-lock
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -24,3 +24,11 @@ bench: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest $(ARGS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status
+
+# The image built and the compose federation run on a private Docker engine (root; see docker/compose-smoke.sh).
+compose-smoke: $(STAMP)
+	PYTHON=$(VENV)/bin/python bash docker/compose-smoke.sh
+
+# docker/requirements.lock from .venv, after changing the dependencies or docker/.env.
+docker-lock: $(STAMP)
+	PYTHON=$(VENV)/bin/python bash docker/lock-requirements.sh
