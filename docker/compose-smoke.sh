@@ -117,6 +117,7 @@ cleanup() {
         # bridge interface would stay on the host).
         docker ps -aq | xargs -r docker rm -f >/dev/null 2>&1
         docker network prune -f >/dev/null 2>&1
+        docker image prune -f >/dev/null 2>&1  # images replaced by this build: the kept data root stays bounded
         stop_pid "$dockerd_pid" "$ENGINE_STOP_S"
         for pid in $engine_children; do stop_pid "$pid" 10; done  # its containerd, if it outlived it
     fi
