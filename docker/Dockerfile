@@ -38,10 +38,14 @@ RUN python -m pip install --no-deps "torch==${TORCH_VERSION}" --index-url "${TOR
 # Everything else pinned in docker/requirements.lock (made from the tested .venv by
 # docker/lock-requirements.sh), without Flower's simulation extra (Ray): containers use the
 # deployment runtime only. --no-deps: an unpinned dependency fails pip check instead of floating.
+# Then what torch itself requires beyond the lock, from its index: nothing for the CPU wheel, the
+# CUDA libraries (pinned by torch) for a CUDA one.
 COPY docker/requirements.lock /tmp/fedora-requirements.lock
 RUN grep -qx "flwr==${FLWR_VERSION}" /tmp/fedora-requirements.lock \
         || { echo "docker/requirements.lock does not pin flwr==${FLWR_VERSION}: run make docker-lock" >&2; exit 1; } \
     && python -m pip install --no-deps -r /tmp/fedora-requirements.lock \
+    && python -m pip install "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX_URL}" \
+        -c /tmp/fedora-requirements.lock \
     && python -m pip check \
     && rm /tmp/fedora-requirements.lock
 

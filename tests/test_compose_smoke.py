@@ -1,8 +1,8 @@
 """The image built and the compose federations run on a real Docker engine: docker/compose-smoke.sh
 (``make compose-smoke``), which starts a private dockerd, builds the image with the classic builder,
 checks that no secret went into it, runs an insecure and a TLS federation with a SuperNode crash,
-and stops everything it started. About 5 minutes with its cached engine data and wheelhouse, and
-some 4 more the first time on a machine (Debian packages, a debootstrap base image, the wheels).
+and stops everything it started. 3-5 minutes with its cached engine data and wheelhouse, about
+10 the first time on a machine (Debian packages, a debootstrap base image, the wheels, the build).
 
 Skipped, with the script's one-line reason, only where a Docker engine cannot run at all.
 Deselect it with ``-m "not slow"``.
