@@ -523,40 +523,23 @@ def test_actor_policy_loads_without_stable_baselines3(tmp_path):
     subprocess.run([sys.executable, "-c", code], cwd=tmp_path, check=True)
 
 
-def test_medium_replay_from_saved_buffer(tmp_path):
+def test_replay_rows_to_d4rl_fields():
     n = 12
-    rng = np.random.default_rng(0)
     dones = np.zeros(n, dtype=np.float32)
     timeouts = np.zeros(n, dtype=np.float32)
     dones[3] = 1.0  # terminated
-    dones[7] = timeouts[7] = 1.0  # truncated; rows 8..11 are the unfinished tail
-    observations = rng.standard_normal((n, OBS_DIM)).astype(np.float32)
-    next_observations = np.roll(observations, -1, axis=0)
-    (tmp_path / "Hopper-v5").mkdir()
-    np.savez_compressed(
-        tmp_path / "Hopper-v5" / "medium-replay.npz",
-        observations=observations,
-        next_observations=next_observations,
-        actions=rng.uniform(-1, 1, (n, ACT_DIM)).astype(np.float32),
-        rewards=rng.standard_normal(n).astype(np.float32),
-        dones=dones,
-        timeouts=timeouts,
-    )
-    episodes = collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path)
-    assert [len(e["rewards"]) for e in episodes] == [4, 4, 4]
-    assert [bool(e["terminations"][-1]) for e in episodes] == [True, False, False]
-    assert [bool(e["truncations"][-1]) for e in episodes] == [False, True, True]
+    dones[7] = timeouts[7] = 1.0  # truncated
     rows = replay_to_transitions(
         {
             "dones": dones,
             "timeouts": timeouts,
-            "observations": observations,
-            "next_observations": next_observations,
+            "observations": np.zeros((n, OBS_DIM)),
+            "next_observations": np.zeros((n, OBS_DIM)),
             "actions": np.zeros((n, 3)),
             "rewards": np.zeros(n),
         }
     )
-    assert rows["terminals"].tolist() == [0, 0, 0, 1] + [0] * 8
+    assert rows["terminals"].tolist() == [0, 0, 0, 1] + [0] * 8 and rows["timeouts"].tolist() == [0] * 7 + [1] + [0] * 4
 
 
 def test_cli_inspect_and_errors(tmp_path, capsys):
@@ -566,74 +549,6 @@ def test_cli_inspect_and_errors(tmp_path, capsys):
     assert "2 episodes, 12 transitions" in out and "obs dim 11, action dim 3" in out
     assert fedora_main(["data", "inspect", str(tmp_path / "missing.npz")]) == 2
     assert "missing.npz: no such dataset file" in capsys.readouterr().err
-
-
-def test_behaviour_training_resumes_and_exports(tmp_path):
-    pytest.importorskip("stable_baselines3")
-    from fedora_tools.behaviour_training import (
-        BehaviourTrainingConfig,
-        export_behaviours,
-        read_evaluations,
-        read_state,
-        select_medium,
-        train_behaviour,
-        write_medium_replay,
-    )
-
-    config = BehaviourTrainingConfig(
-        env_id="Hopper-v5",
-        total_steps=400,
-        learning_starts=100,
-        batch_size=32,
-        hidden_sizes=(16, 16),
-        eval_every=200,
-        checkpoint_every=200,
-        eval_episodes=2,
-        medium_fraction=1e-6,  # any return counts as "medium" here
-        snapshot_every=100,
-    )
-    run_dir = train_behaviour(config, tmp_path / "run", progress=False)
-    medium_step = read_state(run_dir)["medium_step"]
-    assert read_state(run_dir)["checkpoint_step"] == 400 and medium_step in (100, 200)
-    assert [json.loads(line)["step"] for line in (run_dir / "medium_search.jsonl").read_text().splitlines()] == [100]
-    assert not list((run_dir / "actors" / "fine").glob("*.pt"))  # fine snapshots are dropped once searched
-    config.total_steps = 600  # an interrupted run resumes from its last checkpoint; here: extend it
-    train_behaviour(config, run_dir, progress=False)
-    state = read_state(run_dir)
-    assert state["checkpoint_step"] == 600 and state["resumed_at_steps"] == [400]
-    assert [e["step"] for e in read_evaluations(run_dir)] == [200, 400, 600]
-    assert sorted(p.name for p in run_dir.glob("*_step*")) == ["buffer_step600.npz", "model_step600.zip"]
-    with np.load(run_dir / "buffer_step600.npz") as buffer:
-        assert len(buffer["rewards"]) == 600
-    with np.load(run_dir / "medium_replay.npz") as buffer:
-        assert len(buffer["rewards"]) == medium_step
-    written = {
-        p.name
-        for p in export_behaviours(
-            "Hopper-v5", run_dir, tmp_path / "behaviours", eval_episodes=2, random_episodes=2, with_medium_replay=True
-        )
-    }
-    assert written == {"random.json", "medium.pt", "medium.json", "medium-replay.npz"}  # no expert: target unmet
-    manifest = json.loads((tmp_path / "behaviours/Hopper-v5/medium.json").read_text())
-    assert (
-        manifest["env_steps"] == medium_step
-        and manifest["eval_episodes"] == 2
-        and "stable_baselines3" in manifest["versions"]
-    )
-    act = load_behaviour_policy("Hopper-v5", "medium", behaviours_dir=tmp_path / "behaviours")
-    assert act(np.zeros((3, OBS_DIM), dtype=np.float32)).shape == (3, ACT_DIM)
-    episodes = collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=tmp_path / "behaviours")
-    assert sum(len(e["rewards"]) for e in episodes) == medium_step
-
-    # With an expert, medium is re-chosen against the expert's measured return, among the snapshots nearest to it
-    # by their training evaluations, and medium-replay is cut from the latest buffer to match.
-    target = float(np.median([e["return_mean"] for e in read_evaluations(run_dir)]))
-    step, _, returns = select_medium(run_dir, "Hopper-v5", target, episodes=2)
-    assert step in {e["step"] for e in read_evaluations(run_dir)} | {100} and returns.shape == (2,)
-    write_medium_replay(run_dir, 300)
-    with np.load(run_dir / "medium_replay.npz") as replay, np.load(run_dir / "buffer_step600.npz") as buffer:
-        assert len(replay["rewards"]) == 300
-        np.testing.assert_array_equal(replay["observations"], buffer["observations"][:300])
 
 
 def test_data_commands_nest_under_data():

@@ -8,6 +8,7 @@ whole-episode client datasets from them (:func:`common.data.partitions.partition
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from common.data.formats import (
 )
 from common.data.partitions import episode_bounds, partition_episodes, write_partition
 from common.data.transitions import DatasetError, validate
+from common.tasks.mujoco.replay import rollout_snapshots, snapshot_schedule
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,
@@ -83,7 +85,7 @@ def collect_episodes(
     ``terminations``, ``truncations`` [T] (terminations and truncations kept apart)."""
     env_id, level = resolve_env_id(env_id), check_level(level)
     if level == "medium-replay":
-        return replay_episodes(env_id, behaviours_dir)
+        return replay_episodes(env_id, seed, behaviours_dir)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # batches of num_envs rows: extra threads only spin, 3x slower on a busy machine
     try:
@@ -150,13 +152,22 @@ def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviour
     return episodes
 
 
-def medium_replay_path(env_id: str, behaviours_dir: str | Path | None = None) -> Path:
-    """The medium-replay buffer: committed ``behaviours/<env>/medium-replay.npz`` or the training run's copy."""
+def medium_replay_manifest(env_id: str, behaviours_dir: str | Path | None = None) -> tuple[Path, dict]:
+    """``behaviours/<env>/medium-replay.json``: the training snapshots to roll out and for how many steps."""
     env_id = resolve_env_id(env_id)
-    committed = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / "medium-replay.npz"
-    if committed.is_file():
-        return committed
-    return BEHAVIOUR_RUNS_DIR / f"{env_id}__td3__0" / "medium_replay.npz"
+    path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / "medium-replay.json"
+    if not path.is_file():
+        raise DatasetError(
+            f"{path}: no medium-replay for {env_id} (`fedora data export-behaviour {env_id}` writes it from a "
+            "training run's snapshots)"
+        )
+    try:
+        manifest = json.loads(path.read_text())
+        return path, {key: manifest[key] for key in ("env_steps", "learning_starts", "snapshots")}
+    except json.JSONDecodeError as error:
+        raise DatasetError(f"{path}: not valid JSON ({error})") from None
+    except KeyError as error:
+        raise DatasetError(f"{path}: missing field {error}") from None
 
 
 def replay_to_transitions(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -173,19 +184,16 @@ def replay_to_transitions(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray
     }
 
 
-def replay_episodes(env_id: str, behaviours_dir: str | Path | None = None) -> list[dict[str, np.ndarray]]:
-    """Split the saved TD3 replay buffer (up to the medium checkpoint) into episodes, in collection order."""
-    path = medium_replay_path(env_id, behaviours_dir)
-    if not path.is_file():
-        raise DatasetError(
-            f"{path}: no medium-replay buffer for {env_id} "
-            f"(it is saved when `fedora data train-behaviour {env_id}` reaches the medium checkpoint)"
-        )
-    try:
-        with np.load(path) as archive:
-            rows = replay_to_transitions({key: archive[key] for key in archive.files})
-    except (OSError, ValueError, KeyError, EOFError) as error:
-        raise DatasetError(f"{path}: not a readable replay buffer ({error})") from None
+def replay_episodes(env_id: str, seed: int = 0, behaviours_dir: str | Path | None = None) -> list[Episode]:
+    """D4RL's medium-replay, rolled out from the committed training snapshots (:mod:`.replay`), split into
+    episodes in collection order."""
+    path, manifest = medium_replay_manifest(env_id, behaviours_dir)
+    schedule = snapshot_schedule(path.parent / "medium-replay", manifest["env_steps"])
+    if [p.name for _, p in schedule] != list(manifest["snapshots"]):
+        raise DatasetError(f"{path}: field 'snapshots' lists {manifest['snapshots']}, but "
+                           f"{path.parent / 'medium-replay'} holds {[p.name for _, p in schedule]}")
+    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"], seed)
+    rows = replay_to_transitions(arrays)
     dataset = validate(rows, str(path))
     episodes = []
     for start, stop in episode_bounds(dataset):
@@ -240,7 +248,8 @@ def _write_built(
     noise = f", Gaussian action noise std {action_noise}" if action_noise else ""
     description = f"FEDORA {level} data for {env_id}: seed {seed}, {num_envs} vector envs{noise}"
     if level == "medium-replay":
-        description = f"FEDORA medium-replay data for {env_id}: {medium_replay_path(env_id, behaviours_dir)}"
+        description = (f"FEDORA medium-replay data for {env_id}: seed {seed}, rolled out from "
+                       f"{medium_replay_manifest(env_id, behaviours_dir)[0]}")
     write_minari_dataset(dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite, ref_scores)
 
 

@@ -1,0 +1,107 @@
+"""Replaying a behaviour training run from its actor snapshots: D4RL's medium-replay without a stored buffer.
+
+A training run commits actor snapshots (``step<N>.pt``: the committed-actor payload plus ``log_std_head``, the
+Gaussian actor's log-std layer). Rolling them out in order, each over the steps from its own to the next one's,
+with the actor's own tanh-Gaussian exploration (uniform actions before ``learning_starts``, as the learner
+had), gives a stand-in for the replay buffer the run filled: what its agent saw, policy by policy. It is not
+the buffer itself: the learner changes every step, a snapshot stands for the 10k steps after it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from common.data.transitions import DatasetError
+from common.tasks.mujoco.policies import build_actor_mlp
+
+# The replay buffer's fields (stable-baselines3's names): ``dones`` are terminations or truncations,
+# ``timeouts`` the truncations among them.
+BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+LOG_STD_RANGE = (-20.0, 2.0)  # sbx's SquashedGaussianActor clips the log-std to this
+
+
+def snapshot_schedule(actors_dir: str | Path, up_to_step: int) -> list[tuple[int, Path]]:
+    """``(step, path)`` of the snapshots in ``actors_dir`` taken before ``up_to_step``, in step order."""
+    snapshots = []
+    for path in Path(actors_dir).glob("step*.pt"):
+        try:
+            step = int(path.stem[4:])
+        except ValueError:
+            continue  # not a snapshot
+        if step < up_to_step:
+            snapshots.append((step, path))
+    return sorted(snapshots)
+
+
+class ExploringActor:
+    """A snapshot's stochastic policy: ``tanh(mean + std * noise)`` scaled to the action bounds."""
+
+    def __init__(self, payload: dict, path: Path):
+        if "log_std_head" not in payload:
+            raise DatasetError(f"{path}: snapshot has no log_std_head (only the deterministic actor); cannot explore")
+        net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
+        net.load_state_dict(payload["state_dict"])
+        self.features, self.mean = net[:-2], net[-2]  # [..., Linear, Tanh]: the features, the mean head
+        self.log_std = torch.nn.Linear(self.mean.in_features, self.mean.out_features)
+        self.log_std.load_state_dict(payload["log_std_head"])
+        self.low = np.asarray(payload["action_low"], dtype=np.float32)
+        self.high = np.asarray(payload["action_high"], dtype=np.float32)
+
+    def __call__(self, observation: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            features = self.features(torch.as_tensor(observation, dtype=torch.float32)[None])
+            mean = self.mean(features)[0].numpy()
+            log_std = np.clip(self.log_std(features)[0].numpy(), *LOG_STD_RANGE)
+        squashed = np.tanh(mean + np.exp(log_std) * noise)
+        return self.low + 0.5 * (squashed + 1.0) * (self.high - self.low)
+
+
+def load_snapshot(path: Path) -> ExploringActor:
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # a truncated or foreign file: one clear error
+        raise DatasetError(f"{path}: not a readable actor snapshot ({type(error).__name__}: {error})") from None
+    return ExploringActor(payload, path)
+
+
+def rollout_snapshots(
+    env_id: str, schedule: list[tuple[int, Path]], steps: int, learning_starts: int, seed: int = 0
+) -> dict[str, np.ndarray]:
+    """``steps`` transitions in buffer layout (:data:`BUFFER_FIELDS`, one row per step) of one env run on
+    without resets between policies: uniform actions before ``learning_starts``, then at step ``t`` the
+    latest snapshot taken at or before ``t``. Deterministic in ``seed``."""
+    if steps > learning_starts and not any(step <= learning_starts for step, _ in schedule):
+        raise DatasetError(
+            f"snapshots: none taken by step {learning_starts} (the first learned step); have {[s for s, _ in schedule]}"
+        )
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    rows = {name: [] for name in BUFFER_FIELDS}
+    pending = list(schedule)
+    actor = None
+    observation, _ = env.reset(seed=seed)
+    for t in range(steps):
+        while pending and pending[0][0] <= t:
+            actor = load_snapshot(pending.pop(0)[1])
+        if t < learning_starts:
+            action = rng.uniform(low, high).astype(np.float32)
+        else:
+            action = actor(observation, rng.standard_normal(len(low))).astype(np.float32)
+        next_observation, reward, terminated, truncated, _ = env.step(action)
+        for name, value in zip(
+            BUFFER_FIELDS,
+            (observation, next_observation, action, reward, terminated or truncated, truncated and not terminated),
+        ):
+            rows[name].append(value)
+        observation = env.reset()[0] if terminated or truncated else next_observation
+    env.close()
+    return {
+        name: np.asarray(values, dtype=np.float32).reshape(steps, -1) if name in ("observations", "next_observations", "actions")
+        else np.asarray(values, dtype=np.float32)
+        for name, values in rows.items()
+    }
