@@ -231,36 +231,43 @@ def add_data_commands(subparsers) -> None:
     """``fedora data train-behaviour|export-behaviour|build|inspect``; each carries ``args.handler``."""
     supported_envs = tuple(ENV_FAMILIES)
 
-    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TD3 behaviour policy online")
+    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TQC behaviour policy online")
     train.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
-    train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directory)")
+    train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directories)")
     train.add_argument("--total-steps", type=positive_int, default=1_000_000, help="environment steps in all")
-    train.add_argument("--run-dir", type=Path, default=None, help=f"default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__td3__<seed>")
+    train.add_argument("--run-dir", type=Path, default=None,
+                       help="committed state (default: behaviour-training/<env> in the checkout)")
+    train.add_argument("--local-dir", type=Path, default=None,
+                       help=f"the replay buffer (default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__tqc__<seed>)")
     train.add_argument("--eval-every", type=positive_int, default=10_000, help="steps between evaluations")
     train.add_argument("--checkpoint-every", type=positive_int, default=10_000,
-                       help="steps between resumable checkpoints (model and replay buffer)")
+                       help="steps between resumable checkpoints (learner state and replay buffer)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--status", action="store_true", help="print the run's evaluations and exit")
     train.set_defaults(handler=handle_train_behaviour)
 
-    export = subparsers.add_parser("export-behaviour", help="copy a run's expert/medium actors into behaviours/")
+    export = subparsers.add_parser("export-behaviour",
+                                   help="copy a run's expert/medium actors and medium-replay snapshots into behaviours/")
     export.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
     export.add_argument("--seed", type=int, default=0, help="the training run's seed")
     export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
     export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
-    export.add_argument("--episodes", type=positive_int, default=10, help="fresh episodes measuring each level")
-    export.add_argument("--with-medium-replay", action="store_true", help="also copy the medium-replay buffer (large)")
+    export.add_argument("--episodes", type=positive_int, default=20, help="fresh episodes measuring each level")
     export.set_defaults(handler=handle_export_behaviour)
 
     _add_build_commands(subparsers)
 
 
-def _run_dir(args) -> Path:
-    return args.run_dir or mujoco_levels.BEHAVIOUR_RUNS_DIR / f"{args.env_id}__td3__{args.seed}"
+def _run_dirs(args) -> tuple[Path, Path]:
+    """(committed, local) directories of the training run ``args`` names."""
+    from fedora_tools.behaviour_training import run_dirs  # reproduction tooling
+
+    committed, local = run_dirs(args.env_id, args.seed)
+    return args.run_dir or committed, getattr(args, "local_dir", None) or local
 
 
 def handle_train_behaviour(args) -> int:
-    # reproduction tooling, and its stable-baselines3 extra, only when asked for
+    # reproduction tooling, and its sbx / JAX extra, only when asked for
     from fedora_tools.behaviour_training import (
         BehaviourTrainingConfig,
         read_evaluations,
@@ -268,7 +275,7 @@ def handle_train_behaviour(args) -> int:
         train_behaviour,
     )
 
-    run_dir = _run_dir(args)
+    run_dir, local_dir = _run_dirs(args)
     if args.status:
         state, evaluations = read_state(run_dir), read_evaluations(run_dir)
         if state is None and not evaluations:
@@ -277,11 +284,13 @@ def handle_train_behaviour(args) -> int:
         if state is None:
             print(f"{run_dir}: no checkpoint yet (the first is at step {args.checkpoint_every})")
         else:
-            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, medium step {state['medium_step']}")
+            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, "
+                  f"fine snapshots until step {state['fine_snapshots_until']}")
         for record in evaluations:
             print(f"  step {record['step']:>8}  return {record['return_mean']:9.1f} ± {record['return_std']:.1f}")
         return 0
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     config = BehaviourTrainingConfig(
         env_id=args.env_id,
         seed=args.seed,
@@ -289,20 +298,15 @@ def handle_train_behaviour(args) -> int:
         eval_every=args.eval_every,
         checkpoint_every=args.checkpoint_every,
     )
-    train_behaviour(config, run_dir, progress=not args.no_progress)
+    train_behaviour(config, run_dir, local_dir, progress=not args.no_progress)
     print(f"{run_dir}: done")
     return 0
 
 
 def handle_export_behaviour(args) -> int:
-    from fedora_tools.behaviour_training import (
-        export_behaviours,  # reproduction tooling
-    )
+    from fedora_tools.behaviour_training import export_behaviours  # reproduction tooling
 
-    out = args.out or BEHAVIOURS_DIR
-    for path in export_behaviours(
-        args.env_id, _run_dir(args), out, eval_episodes=args.episodes, with_medium_replay=args.with_medium_replay
-    ):
+    for path in export_behaviours(args.env_id, _run_dirs(args)[0], args.out or BEHAVIOURS_DIR, args.episodes):
         print(path)
     return 0
 
