@@ -23,7 +23,7 @@ from pathlib import Path
 from common.algorithm.batched import PRECISIONS
 from common.algorithm.device import DeviceError
 from common.data.formats import datasets_root
-from common.data.inspect import inspect_source
+from common.data.inspect import inspect_source, level_from_name
 from common.data.transitions import DatasetError
 from common.runs.baselines import run_offline_baseline
 from common.runs.benchmark import ENGINES, benchmark_local_update
@@ -47,7 +47,8 @@ from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
 from common.tasks.mujoco import levels as mujoco_levels
-from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS
+from common.tasks.mujoco import MujocoTask
+from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS, committed_levels
 from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
 
@@ -213,12 +214,31 @@ def bench_command(args: argparse.Namespace) -> int:
 
 def behaviours_command(args: argparse.Namespace) -> int:
     task = get_task(args.task)
+    if isinstance(task, MujocoTask):  # committed policies: their manifests' measured returns, not a new rollout
+        print_committed_behaviours(task)
+        return 0
     for level in task.policy_levels:
         stats = evaluate_behaviour(task, level, args.episodes, seed=0)
         print(f"{task.name} {level:>14}: return {stats.mean_return:9.2f} ± {stats.std_return:7.2f}, "
               f"success {stats.success_rate:.0%}, collision {stats.collision_rate:.0%} "
               f"({args.episodes} episodes)")
     return 0
+
+
+def print_committed_behaviours(task: MujocoTask) -> None:
+    levels = committed_levels(task.env_id)
+    for manifest in levels:
+        normalized = manifest["normalized"]
+        v5 = "no v5 expert yet" if normalized["v5"] is None else f"{normalized['v5']:6.1f} v5"
+        steps = f", step {manifest['env_steps']}" if manifest.get("env_steps") else ""
+        spread = f" ± {manifest['return_std']:7.1f}" if "return_std" in manifest else ""
+        episodes = manifest.get("eval_episodes") or manifest.get("episodes")
+        print(f"{task.env_id} {manifest['level']:>13}: return {manifest['return_mean']:8.1f}{spread} "
+              f"({episodes} episodes, {manifest.get('algorithm', '?')}{steps}); normalized "
+              f"{normalized['d4rl']:6.1f} D4RL, {v5}")
+    missing = [level for level in LEVELS if level not in {m["level"] for m in levels}]
+    if missing:
+        print(f"{task.env_id}: not committed yet: {', '.join(missing)}")
 
 
 def trajectories_command(args: argparse.Namespace) -> int:
@@ -336,6 +356,10 @@ def _add_build_commands(subparsers) -> None:
     build.add_argument(
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
     )
+    build.add_argument("--from", dest="sources", action="append", default=[], metavar="[LEVEL=]SOURCE",
+                       help="with --spec: read a level's data from a D4RL .hdf5 file or a Minari dataset id or "
+                       "directory instead of building it (repeatable; LEVEL= may be left out when the name says it, "
+                       "e.g. hopper-medium-replay-v2.hdf5)")
     build.add_argument("--overwrite", action="store_true", help="replace level datasets that already exist")
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
     build.set_defaults(handler=handle_build)
@@ -350,6 +374,8 @@ def _add_build_commands(subparsers) -> None:
 def handle_build(args) -> int:
     started = time.perf_counter()
     if args.spec is None:
+        if args.sources:
+            raise DatasetError("--from: names the data of a partition's levels, so it needs --spec")
         for level in [level.strip() for level in args.levels.split(",") if level.strip()]:
             dataset_id = mujoco_levels.build_dataset(
                 args.env_id,
@@ -381,10 +407,27 @@ def handle_build(args) -> int:
             num_envs=args.num_envs,
             action_noise=args.action_noise,
             progress=not args.no_progress,
+            sources=level_sources(args.sources),
         )
         print(f"wrote partition {out}")
     print(f"took {time.perf_counter() - started:.1f} s")
     return 0
+
+
+def level_sources(values: list[str]) -> dict[str, str]:
+    """``--from`` values -> {level: source}: ``LEVEL=SOURCE``, or a source whose name states its level."""
+    sources = {}
+    for value in values:
+        level, separator, source = value.partition("=")
+        if not separator or level not in LEVELS:
+            level, source = level_from_name(value, LEVELS), value
+            if level is None:
+                raise DatasetError(f"--from {value!r}: cannot tell its level from the name; write LEVEL=SOURCE "
+                                   f"(levels: {', '.join(LEVELS)})")
+        if level in sources:
+            raise DatasetError(f"--from {value!r}: level '{level}' already has source {sources[level]!r}")
+        sources[level] = source
+    return sources
 
 
 def handle_inspect(args) -> int:

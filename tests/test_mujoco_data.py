@@ -26,6 +26,7 @@ from common.data.partitions import (
     read_partition_manifest,
     write_partition,
 )
+from common.data.provenance import simulator_versions
 from common.data.transitions import (
     DATASET_FIELDS,
     DatasetError,
@@ -298,12 +299,18 @@ def test_normalized_score_d4rl_references():
 
 
 def test_normalized_score_v5_from_manifests(tmp_path):
+    here = simulator_versions()
     (tmp_path / "Hopper-v5").mkdir()
-    (tmp_path / "Hopper-v5" / "random.json").write_text(json.dumps({"return_mean": 20.0}))
+    (tmp_path / "Hopper-v5" / "random.json").write_text(json.dumps({"return_mean": 20.0, "measured_with": here}))
     with pytest.raises(DatasetError, match="expert.json"):
         normalized_score("Hopper-v5", 100.0, behaviours_dir=tmp_path)
-    (tmp_path / "Hopper-v5" / "expert.json").write_text(json.dumps({"return_mean": 3020.0}))
+    (tmp_path / "Hopper-v5" / "expert.json").write_text(json.dumps({"return_mean": 3020.0, "measured_with": here}))
     assert normalized_score("Hopper-v5", 1520.0, behaviours_dir=tmp_path) == pytest.approx(50.0)
+    # references measured on another simulator are refused, in one line naming the manifest
+    other = {**here, "mujoco": "3.0.0"}
+    (tmp_path / "Hopper-v5" / "expert.json").write_text(json.dumps({"return_mean": 3020.0, "measured_with": other}))
+    with pytest.raises(DatasetError, match=r"expert.json: measured with \{'gymnasium': '.*', 'mujoco': '3.0.0'\}"):
+        normalized_score("Hopper-v5", 1520.0, behaviours_dir=tmp_path)
 
 
 def test_normalized_score_bad_names():

@@ -35,7 +35,8 @@ from common.data.transitions import (
     load_npz,
     validate,
 )
-from common.files import staged_directory
+from common.data.provenance import PROVENANCE_FILE
+from common.files import staged_directory, write_json
 
 # One episode as collected or stored: observations [T+1], actions, rewards, terminations, truncations [T].
 Episode = dict[str, np.ndarray]
@@ -58,8 +59,10 @@ def write_minari_dataset(
     root: Path | None = None,
     overwrite: bool = False,
     ref_scores: tuple[float, float] | None = None,
+    provenance: dict | None = None,
 ) -> Path:
-    """Write ``episodes`` as Minari dataset ``dataset_id`` under ``root``; atomic: staged, then renamed."""
+    """Write ``episodes`` as Minari dataset ``dataset_id`` under ``root``; atomic: staged, then renamed. A
+    ``provenance`` key is stored beside Minari's files (:mod:`common.data.provenance`)."""
     root = Path(root or datasets_root())
     final = dataset_dir(dataset_id, root)
     if final.exists() and not overwrite:
@@ -92,6 +95,8 @@ def write_minari_dataset(
                 marker.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy(minari_root / namespace / "namespace_metadata.json", marker)
         shutil.rmtree(minari_root)
+        if provenance is not None:
+            write_json(staging / PROVENANCE_FILE, provenance)
     return final
 
 

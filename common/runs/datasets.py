@@ -6,7 +6,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common.algorithm.device import training_device
-from common.data.partitions import client_dataset_path, is_partition
+from common.data.partitions import client_dataset_path, is_partition, read_partition_manifest
+from common.data.provenance import describe_difference
 from common.data.transitions import check_matches_model, load_npz
 from common.runs.config import ConfigError, ExperimentConfig, data_dir, partition_dir
 from common.tasks import get_task
@@ -28,14 +29,23 @@ def check_partition(config: ExperimentConfig, partition: Path) -> None:
 
 
 def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] = print) -> Path:
-    """The config's client partition: the one named by ``partition_dir``, or the built-in one, built once."""
+    """The config's client partition: the one named by ``partition_dir``, or the built-in one, built once and
+    rebuilt when its key (what made it: behaviour files, levels, seed, simulator versions ...) has changed."""
     directory = partition_dir(config)
-    if is_partition(directory):
-        return directory
-    if config.partition_dir:
+    if config.partition_dir:  # the user's own data: used as it is
+        if is_partition(directory):
+            return directory
         raise ConfigError(f"{directory}: field 'partition_dir' points to a directory without manifest.json")
-    return get_task(config.task).build_partition(config.client_mix, config.transitions_per_client, directory,
-                                                 config.seed, progress)
+    task = get_task(config.task)
+    stale = None
+    if is_partition(directory):
+        wanted = task.partition_provenance(config.client_mix, config.transitions_per_client, config.seed)
+        stale = describe_difference(read_partition_manifest(directory).get("provenance"), wanted)
+        if stale is None:
+            return directory
+        progress(f"{directory}: rebuilding, the cached partition is stale: {stale}")
+    return task.build_partition(config.client_mix, config.transitions_per_client, directory, config.seed, progress,
+                                replace=stale is not None)
 
 
 def reference_returns(config: ExperimentConfig) -> tuple[float, float]:

@@ -10,6 +10,7 @@ reporting); the client sees just its ``.npz`` file.
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ import numpy as np
 
 from common.algorithm.learner import ModelSpec
 from common.data.partitions import write_partition
+from common.data.provenance import describe_difference, files_sha256, simulator_versions
 from common.data.transitions import TransitionDataset
 from common.files import write_json
 from common.seeds import stable_seed
@@ -101,9 +103,23 @@ class Task:
             raise TaskError(f"task {self.name!r}: action space [{low}, {high}] is not a symmetric box with one bound")
         return ModelSpec(obs_dim, action_dim, float(high.flat[0]), tuple(hidden_sizes))
 
+    def data_provenance(self) -> dict:
+        """What the task's behaviour data depend on: its environment and behaviour code (this module, and its
+        package's when it is one, with :mod:`common.tasks.base`) and the simulator versions."""
+        module = Path(sys.modules[type(self).__module__].__file__)
+        files = sorted(module.parent.glob("*.py")) if module.name == "__init__.py" else [module]
+        return {"task": self.name, "env_id": self.env_id, "code": files_sha256([Path(__file__), *files]),
+                "versions": simulator_versions()}
+
+    def partition_provenance(self, client_mix: Mapping[str, int], transitions_per_client: int, seed: int) -> dict:
+        """The key of the partition :meth:`build_partition` writes for these arguments."""
+        return {**self.data_provenance(), "client_mix": dict(client_mix),
+                "transitions_per_client": int(transitions_per_client), "seed": int(seed)}
+
     def build_partition(self, client_mix: Mapping[str, int], transitions_per_client: int, directory: Path,
-                        seed: int, progress: Callable[[str], None]) -> Path:
-        """Roll each client's behaviour policy for its own seeded transitions; write the partition atomically."""
+                        seed: int, progress: Callable[[str], None], replace: bool = False) -> Path:
+        """Roll each client's behaviour policy for its own seeded transitions; write the partition atomically
+        (``replace``: over an existing one) with its key."""
         self.check_levels(client_mix)
         levels = [level for level, count in client_mix.items() for _ in range(count)]
         clients = []
@@ -111,20 +127,25 @@ class Task:
             progress(f"building dataset of client {index + 1}/{len(levels)} ({transitions_per_client} transitions)")
             clients.append(collect_transitions(self, level, transitions_per_client,
                                                stable_seed(seed, self.name, level, index)))
+        provenance = self.partition_provenance(client_mix, transitions_per_client, seed)
         return write_partition(clients, levels, directory,
-                               {"task": self.name, "env_id": self.env_id, "seed": seed}, replace=False)
+                               {"task": self.name, "env_id": self.env_id, "seed": seed, "provenance": provenance},
+                               replace=replace)
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:
-        """(random, expert) behaviour returns for the normalized score, measured once and cached in ``cache_dir``."""
+        """(random, expert) behaviour returns for the normalized score, measured once and cached in ``cache_dir``
+        with their key: a cache measured with other behaviour code or simulator versions is measured again."""
         path = cache_dir / self.name / "reference_returns.json"
-        if path.is_file():
-            cached = json.loads(path.read_text())
+        provenance = {**self.data_provenance(), "episodes": self.reference_episodes, "seed": REFERENCE_SEED,
+                      "levels": [self.random_level, self.expert_level]}
+        cached = json.loads(path.read_text()) if path.is_file() else None
+        if cached is not None and describe_difference(cached.get("provenance"), provenance) is None:
             return float(cached["random"]), float(cached["expert"])
         random_return = evaluate_behaviour(self, self.random_level, self.reference_episodes, REFERENCE_SEED)
         expert_return = evaluate_behaviour(self, self.expert_level, self.reference_episodes, REFERENCE_SEED)
         write_json(path, {"random": random_return.mean_return, "expert": expert_return.mean_return,
                           "episodes": self.reference_episodes, "random_level": self.random_level,
-                          "expert_level": self.expert_level})
+                          "expert_level": self.expert_level, "provenance": provenance})
         return random_return.mean_return, expert_return.mean_return
 
     def plot_policies(self, path: Path, policies: Mapping[str, Policy]) -> bool:

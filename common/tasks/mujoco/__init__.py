@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from common.tasks.base import BehaviourPolicy, Task
-from common.tasks.mujoco.levels import build_partition
+from common.tasks.mujoco.levels import build_partition, partition_provenance
 from common.tasks.mujoco.policies import (
     LEVELS,
     load_behaviour_policy,
@@ -40,8 +40,12 @@ class MujocoTask(Task):
     def make_behaviour(self, level: str, rng: np.random.Generator) -> BehaviourPolicy:
         return CommittedPolicy(self.env_id, level, rng)
 
+    def partition_provenance(self, client_mix: Mapping[str, int], transitions_per_client: int, seed: int) -> dict:
+        return partition_provenance(self.env_id, dict(client_mix), transitions_per_client, seed)
+
     def build_partition(self, client_mix: Mapping[str, int], transitions_per_client: int, directory: Path,
-                        seed: int, progress: Callable[[str], None]) -> Path:
+                        seed: int, progress: Callable[[str], None], replace: bool = False) -> Path:
+        """Always replaces: the partition is written staged, and built only when missing or stale."""
         self.check_levels(client_mix)
         progress(f"building the {self.env_id} partition {dict(client_mix)}, {transitions_per_client} transitions "
                  "per client (whole episodes; level datasets in $MINARI_DATASETS_PATH)")

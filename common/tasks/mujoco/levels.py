@@ -1,15 +1,18 @@
 """MuJoCo level datasets and client partitions, built from the committed behaviour policies.
 
 A level dataset is whole episodes of one behaviour policy, stored as Minari dataset
-``fedora/<family>/<level>-v0`` under ``$MINARI_DATASETS_PATH``; a partition cuts disjoint
-whole-episode client datasets from them (:func:`common.data.partitions.partition_episodes`).
-``medium-replay`` is D4RL's: the behaviour training's replay buffer up to the medium checkpoint.
+``fedora/<family>/<level>-v0`` under ``$MINARI_DATASETS_PATH`` with its key (``provenance.json``:
+:func:`level_provenance`); a partition cuts disjoint whole-episode client datasets from them
+(:func:`common.data.partitions.partition_episodes`), or from D4RL / Minari files on disk, and records its own
+key. A cached dataset whose key differs from the one asked for is rebuilt. ``medium-replay`` is D4RL's: what
+the behaviour training saw up to the medium checkpoint, rolled out from its committed snapshots (:mod:`.replay`).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -24,20 +27,29 @@ from common.data.formats import (
     datasets_root,
     episodes_to_dataset,
     load_minari,
+    load_source,
     read_minari_metadata,
     write_minari_dataset,
 )
 from common.data.partitions import episode_bounds, partition_episodes, write_partition
-from common.data.transitions import DatasetError, validate
-from common.tasks.mujoco.replay import rollout_snapshots, snapshot_schedule
+from common.data.provenance import (
+    describe_difference,
+    file_sha256,
+    files_sha256,
+    read_provenance,
+    simulator_versions,
+)
+from common.data.transitions import DATASET_FIELDS, DatasetError, TransitionDataset, validate
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,
     check_level,
+    committed_file,
     load_behaviour_policy,
     reference_returns,
     resolve_env_id,
 )
+from common.tasks.mujoco.replay import rollout_snapshots, snapshot_schedule
 
 DATASET_NAMESPACE = "fedora"  # our built datasets: fedora/<family>/<level>-v0, apart from Farama's mujoco/...
 # Where `fedora data train-behaviour` keeps its runs (relative to the working directory unless set).
@@ -50,6 +62,8 @@ BEHAVIOUR_RUNS_DIR = Path(os.environ.get("FEDORA_BEHAVIOUR_RUNS", ".behaviour-ru
 # The medium policy falls at varied times by itself and noise 0.1 *raises* its return (1158 noise-free, 1154 at
 # 0.05, 1325 at 0.1: 0.43 of the expert's), so it gets 0.05 and stays near a third of the expert (0.37).
 DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
+# Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
+COLLECTION_VERSION = 1
 
 
 # The paper's client mixes (level -> number of clients).
@@ -213,6 +227,60 @@ def replay_episodes(env_id: str, seed: int = 0, behaviours_dir: str | Path | Non
     return episodes
 
 
+def behaviour_fingerprint(env_id: str, level: str, behaviours_dir: str | Path | None = None) -> dict:
+    """What a level's data come from: the committed policy file's hash (medium-replay: its manifest's and
+    snapshots'), or uniform random actions."""
+    env_id, level = resolve_env_id(env_id), check_level(level)
+    if level == "random":
+        return {"policy": "uniform random actions"}
+    if level == "medium-replay":
+        path, manifest = medium_replay_manifest(env_id, behaviours_dir)
+        files = [path, *(path.parent / "medium-replay" / name for name in manifest["snapshots"])]
+        return {"file": f"{env_id}/{path.name}", "sha256": files_sha256(files)}
+    path = committed_file(env_id, level, ".pt", behaviours_dir)
+    return {"file": f"{env_id}/{path.name}", "sha256": file_sha256(path)}
+
+
+def level_provenance(
+    env_id: str, level: str, seed: int = 0, num_envs: int = 16, action_noise: float | None = None,
+    behaviours_dir: str | Path | None = None,
+) -> dict:
+    """The key of a level dataset: everything its episodes depend on (their number aside: a larger build's
+    first episodes are a smaller one's, see :func:`first_episodes`)."""
+    env_id, level = resolve_env_id(env_id), check_level(level)
+    return {
+        "env_id": env_id,
+        "level": level,
+        "behaviour": behaviour_fingerprint(env_id, level, behaviours_dir),
+        "action_noise": level_action_noise(level, action_noise),
+        "seed": int(seed),
+        "num_envs": None if level == "medium-replay" else int(num_envs),  # the replay is one env
+        "versions": simulator_versions(),
+        "collection": COLLECTION_VERSION,
+    }
+
+
+def partition_provenance(
+    env_id: str, spec: str | Mapping[str, int], sizes: int | Sequence[int], seed: int = 0, num_envs: int = 16,
+    action_noise: float | None = None, behaviours_dir: str | Path | None = None,
+) -> dict:
+    """The key of a partition: its levels' keys, the spec, the client sizes and the seed."""
+    env_id, counts = resolve_env_id(env_id), parse_spec(spec)
+    return {
+        "env_id": env_id,
+        "spec": counts,
+        "sizes": _client_sizes(counts, sizes),
+        "seed": int(seed),
+        "levels": {level: level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
+                   for level in counts},
+    }
+
+
+def stale_dataset(directory: Path, wanted: dict) -> str | None:
+    """Why the level dataset in ``directory`` cannot stand for ``wanted`` (None: it can)."""
+    return describe_difference(read_provenance(directory), wanted)
+
+
 def build_dataset(
     env_id: str,
     level: str,
@@ -226,31 +294,42 @@ def build_dataset(
     progress: bool = True,
 ) -> str:
     """Collect whole episodes (>= ``transitions`` steps) of ``level`` and store them as Minari dataset
-    ``fedora/<family>/<level>-v0``; return the dataset id. ``medium-replay`` converts the whole saved buffer."""
+    ``fedora/<family>/<level>-v0`` with their key; return the dataset id. ``medium-replay`` rolls out the whole
+    committed replay."""
     env_id, level = resolve_env_id(env_id), check_level(level)
     dataset_id = dataset_id_for(env_id, level)
     final = dataset_dir(dataset_id, Path(root) if root else None)
+    wanted = level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
     if final.exists() and not overwrite:  # say so before minutes of collection, not after
-        raise DatasetError(f"{final}: dataset '{dataset_id}' already exists (pass overwrite=True / --overwrite)")
+        stale = stale_dataset(final, wanted)
+        raise DatasetError(f"{final}: dataset '{dataset_id}' already exists"
+                           f"{f' and is stale: {stale}' if stale else ''} (pass overwrite=True / --overwrite)")
     episodes = collect_episodes(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress)
-    _write_built(env_id, level, dataset_id, episodes, seed, num_envs, action_noise, root, overwrite, behaviours_dir)
+    _write_built(env_id, level, dataset_id, episodes, wanted, root, overwrite, behaviours_dir)
     return dataset_id
 
 
-def _write_built(
-    env_id, level, dataset_id, episodes, seed, num_envs, action_noise, root, overwrite, behaviours_dir
-) -> None:
+def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrite, behaviours_dir) -> None:
     try:
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
-    action_noise = level_action_noise(level, action_noise)
-    noise = f", Gaussian action noise std {action_noise}" if action_noise else ""
-    description = f"FEDORA {level} data for {env_id}: seed {seed}, {num_envs} vector envs{noise}"
+    noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
+    description = f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
     if level == "medium-replay":
-        description = (f"FEDORA medium-replay data for {env_id}: seed {seed}, rolled out from "
+        description = (f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
                        f"{medium_replay_manifest(env_id, behaviours_dir)[0]}")
-    write_minari_dataset(dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite, ref_scores)
+    write_minari_dataset(dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite,
+                         ref_scores, provenance)
+
+
+def first_episodes(dataset: TransitionDataset, transitions: int) -> TransitionDataset:
+    """The dataset's first whole episodes holding >= ``transitions`` steps: what a build of that size collects
+    (collection is deterministic and in order), so a partition does not depend on how large a cache grew."""
+    for start, stop in episode_bounds(dataset):
+        if stop >= transitions:
+            return TransitionDataset(**{field: getattr(dataset, field)[:stop] for field in DATASET_FIELDS})
+    return dataset
 
 
 def parse_spec(spec: str | Mapping[str, int]) -> dict[str, int]:
@@ -283,6 +362,53 @@ def client_levels(spec: str | Mapping[str, int]) -> list[str]:
     return [level for level, count in parse_spec(spec).items() for _ in range(count)]
 
 
+def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
+    env = gym.make(env_id)
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    env.close()
+    if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
+        raise DatasetError(f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
+                           f"{obs_dim} and {action_dim}")
+
+
+def _client_sizes(counts: Mapping[str, int], sizes: int | Sequence[int]) -> list[int]:
+    levels = client_levels(counts)
+    size_list = [int(sizes)] * len(levels) if np.isscalar(sizes) else [int(s) for s in sizes]
+    if len(size_list) != len(levels):
+        raise DatasetError(f"sizes: {len(size_list)} sizes given for {len(levels)} clients")
+    return size_list
+
+
+def source_provenance(source: str | Path) -> dict:
+    """The key of a dataset read from elsewhere (D4RL HDF5, Minari dataset): its files' hash."""
+    path = Path(source)
+    if not path.exists():
+        path = dataset_dir(str(source))  # a Minari id
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    return {"source": str(source), "sha256": files_sha256(files)}
+
+
+def _built_level(env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress):
+    """The level's cached Minari dataset, (re)built when missing, too small or stale; cut to what a build of
+    ``needed`` transitions holds."""
+    dataset_id = dataset_id_for(env_id, level)
+    directory = root_path / dataset_id
+    present = (directory / "data" / "metadata.json").is_file()
+    stale = stale_dataset(directory, wanted) if present else None
+    dataset = load_minari(directory) if present and not stale else None
+    if stale:
+        print(f"{directory}: rebuilding, the cached dataset is stale: {stale}", file=sys.stderr)
+    if dataset is None or (len(dataset) < needed and level != "medium-replay"):  # medium-replay: the whole replay
+        episodes = collect_episodes(env_id, level, needed, wanted["seed"], num_envs, action_noise, behaviours_dir,
+                                    progress)
+        _write_built(env_id, level, dataset_id, episodes, wanted, root_path, present, behaviours_dir)
+        dataset = episodes_to_dataset(episodes, dataset_id)  # what was just written, without re-reading it
+    description = read_minari_metadata(directory / "data").get("description")
+    if level != "medium-replay":
+        dataset = first_episodes(dataset, needed)
+    return dataset, {"dataset_id": dataset_id, "description": description, "transitions": len(dataset)}
+
+
 def build_partition(
     env_id: str,
     spec: str | Mapping[str, int],
@@ -294,40 +420,44 @@ def build_partition(
     action_noise: float | None = None,
     behaviours_dir: str | Path | None = None,
     progress: bool = True,
+    sources: Mapping[str, str | Path] | None = None,
 ) -> Path:
-    """Load (building when missing or too small) each level's Minari dataset, partition, write the partition."""
+    """Load each level's data, partition, write the partition with its key (``provenance`` in the manifest).
+    A level named in ``sources`` is read from there (a D4RL HDF5 file, a Minari dataset id or directory: the
+    paper's exact data); the others are the cached Minari level datasets, built when missing, too small or
+    stale."""
     env_id, counts = resolve_env_id(env_id), parse_spec(spec)
-    levels = client_levels(counts)
-    size_list = [int(sizes)] * len(levels) if np.isscalar(sizes) else [int(s) for s in sizes]
-    if len(size_list) != len(levels):
-        raise DatasetError(f"sizes: {len(size_list)} sizes given for {len(levels)} clients")
+    sources = dict(sources or {})
+    unknown = sorted(set(sources) - set(counts))
+    if unknown:
+        raise DatasetError(f"from: level(s) {', '.join(unknown)} have a source but no clients in the spec {counts}")
+    levels, size_list = client_levels(counts), _client_sizes(counts, sizes)
     root_path = Path(root) if root else datasets_root()
-    datasets_by_level, sources = {}, {}
+    datasets_by_level, described, level_keys = {}, {}, {}
     for level in counts:
-        needed = sum(s for lv, s in zip(levels, size_list) if lv == level)
-        dataset_id = dataset_id_for(env_id, level)
-        present = (root_path / dataset_id / "data" / "metadata.json").is_file()
-        dataset = load_minari(root_path / dataset_id) if present else None
+        if level in sources:
+            dataset = load_source(sources[level])
+            _check_dims(dataset, env_id, str(sources[level]))
+            datasets_by_level[level] = dataset
+            level_keys[level] = source_provenance(sources[level])
+            described[level] = {"source": str(sources[level]), "transitions": len(dataset)}
+            continue
+        wanted = level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
+        level_keys[level] = wanted
         slack = counts[level] * 500  # whole episodes: each client may overshoot its size by up to half an episode
-        too_small = dataset is not None and len(dataset) < needed + slack and level != "medium-replay"
-        if dataset is None or too_small:  # medium-replay is the whole saved buffer, whatever its size
-            episodes = collect_episodes(
-                env_id, level, needed + slack, seed, num_envs, action_noise, behaviours_dir, progress
-            )
-            _write_built(
-                env_id, level, dataset_id, episodes, seed, num_envs, action_noise, root_path, too_small, behaviours_dir
-            )
-            dataset = episodes_to_dataset(episodes, dataset_id)  # what was just written, without re-reading it
-        datasets_by_level[level] = dataset
-        description = read_minari_metadata(root_path / dataset_id / "data").get("description")
-        sources[level] = {"dataset_id": dataset_id, "description": description, "transitions": len(dataset)}
+        needed = sum(s for lv, s in zip(levels, size_list) if lv == level) + slack
+        datasets_by_level[level], described[level] = _built_level(
+            env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress)
     clients = partition_episodes(datasets_by_level, levels, size_list, seed)
+    key = {"env_id": env_id, "spec": counts, "sizes": size_list, "seed": int(seed), "levels": level_keys}
+    # (the key partition_provenance() computes for a partition without sources)
     metadata = {
         "env_id": env_id,
         "spec": counts,
         "sizes": size_list,
         "seed": seed,
-        "sources": sources,
+        "sources": described,
         "datasets_root": str(root_path),
+        "provenance": key,
     }
     return write_partition(clients, levels, out_dir, metadata)

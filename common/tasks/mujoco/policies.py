@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from common.data.provenance import SIMULATOR_PACKAGES, simulator_versions
 from common.data.transitions import DatasetError
 from common.tasks.base import normalized_score as base_normalized_score
 
@@ -123,17 +124,49 @@ def reference_returns(
     env_id: str, reference: str = "v5", behaviours_dir: str | Path | None = None
 ) -> tuple[float, float]:
     """(R_random, R_expert). ``d4rl``: D4RL's published v2 references; ``v5``: measured here, read from the
-    ``random.json`` / ``expert.json`` behaviour manifests."""
+    ``random.json`` / ``expert.json`` behaviour manifests, refused when measured with other simulator versions."""
     env_id = resolve_env_id(env_id)
     if reference == "d4rl":
         return D4RL_REFERENCE_RETURNS[ENV_FAMILIES[env_id]]
     if reference != "v5":
         raise DatasetError(f"reference: unknown reference '{reference}' (expected 'v5' or 'd4rl')")
-    random_return = load_behaviour_manifest(env_id, "random", behaviours_dir)["return_mean"]
-    expert_return = load_behaviour_manifest(env_id, "expert", behaviours_dir)["return_mean"]
-    return float(random_return), float(expert_return)
+    returns = []
+    for level in ("random", "expert"):
+        manifest = load_behaviour_manifest(env_id, level, behaviours_dir)
+        measured = {name: (manifest.get("measured_with") or {}).get(name) for name in SIMULATOR_PACKAGES}
+        if measured != simulator_versions():
+            raise DatasetError(
+                f"{committed_file(env_id, level, '.json', behaviours_dir)}: measured with {measured}, but this is "
+                f"{simulator_versions()}; install the pinned versions or re-measure (`fedora data export-behaviour`)"
+            )
+        returns.append(float(manifest["return_mean"]))
+    return returns[0], returns[1]
 
 
 def normalized_score(env_id: str, episode_return, reference: str = "v5", behaviours_dir: str | Path | None = None):
     """:func:`common.tasks.base.normalized_score` against the committed (``v5``) or D4RL's references."""
     return base_normalized_score(episode_return, reference_returns(env_id, reference, behaviours_dir))
+
+
+def committed_levels(env_id: str, behaviours_dir: str | Path | None = None) -> list[dict]:
+    """Each committed level's manifest, in :data:`LEVELS` order, with ``normalized``: its measured return's
+    normalized score against D4RL's and the measured v5 references (None where v5 has no expert yet)."""
+    env_id = resolve_env_id(env_id)
+    directory = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id
+    try:
+        v5 = reference_returns(env_id, "v5", behaviours_dir)
+    except DatasetError:
+        v5 = None
+    levels = []
+    for level in LEVELS:
+        if not (directory / f"{level}.json").is_file():
+            continue
+        manifest = load_behaviour_manifest(env_id, level, behaviours_dir)
+        value = manifest.get("return_mean")
+        references = {"d4rl": D4RL_REFERENCE_RETURNS[ENV_FAMILIES[env_id]], "v5": v5}
+        manifest["normalized"] = {
+            name: None if refs is None or value is None else float(base_normalized_score(value, refs))
+            for name, refs in references.items()
+        }
+        levels.append(manifest)
+    return levels
