@@ -15,6 +15,10 @@ mkdir -p "$LOCAL"
 running() { [[ -f "$LOCAL/$1.pid" ]] && kill -0 "$(cat "$LOCAL/$1.pid")" 2>/dev/null; }
 
 start() {
+  if ! .venv/bin/python -c "import sbx" 2>/dev/null; then
+    echo "the train extra is not installed: make .venv/.installed-stamp && .venv/bin/pip install -e '.[train,test]'" >&2
+    exit 1
+  fi
   for env_id in "$@"; do
     if running "$env_id"; then
       echo "$env_id: already running (pid $(cat "$LOCAL/$env_id.pid"))"
