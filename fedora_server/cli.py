@@ -48,7 +48,13 @@ from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
 from common.tasks.mujoco import levels as mujoco_levels
 from common.tasks.mujoco import MujocoTask
-from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS, committed_levels
+from common.tasks.mujoco.policies import (
+    BEHAVIOURS_DIR,
+    ENV_FAMILIES,
+    LEVELS,
+    committed_levels,
+    load_behaviour_policy,
+)
 from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
 
@@ -109,7 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task,
                             help="turtlebot (default), pendulum, hopper, halfcheetah or walker2d")
-    behaviours.add_argument("--episodes", type=positive_int, default=100, help="episodes per behaviour")
+    behaviours.add_argument("--episodes", type=positive_int, default=100,
+                            help="episodes per behaviour (scripted tasks; a MuJoCo task prints the returns its "
+                            "committed manifests record)")
 
     trajectories = commands.add_parser(
         "trajectories", help="TurtleBot: one trajectory plot of the behaviours and several runs' final policies")
@@ -228,17 +236,19 @@ def behaviours_command(args: argparse.Namespace) -> int:
 def print_committed_behaviours(task: MujocoTask) -> None:
     levels = committed_levels(task.env_id)
     for manifest in levels:
-        normalized = manifest["normalized"]
+        level, normalized = manifest["level"], manifest["normalized"]
+        if level in task.policy_levels:
+            load_behaviour_policy(task.env_id, level)  # the policy itself is there and readable, not just its manifest
         v5 = "no v5 expert yet" if normalized["v5"] is None else f"{normalized['v5']:6.1f} v5"
         steps = f", step {manifest['env_steps']}" if manifest.get("env_steps") else ""
         spread = f" ± {manifest['return_std']:7.1f}" if "return_std" in manifest else ""
         episodes = manifest.get("eval_episodes") or manifest.get("episodes")
-        print(f"{task.env_id} {manifest['level']:>13}: return {manifest['return_mean']:8.1f}{spread} "
+        print(f"{task.name} {level:>14}: return {manifest['return_mean']:8.1f}{spread} "
               f"({episodes} episodes, {manifest.get('algorithm', '?')}{steps}); normalized "
               f"{normalized['d4rl']:6.1f} D4RL, {v5}")
     missing = [level for level in LEVELS if level not in {m["level"] for m in levels}]
     if missing:
-        print(f"{task.env_id}: not committed yet: {', '.join(missing)}")
+        print(f"{task.name}: not committed yet: {', '.join(missing)}")
 
 
 def trajectories_command(args: argparse.Namespace) -> int:
