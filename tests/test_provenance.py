@@ -186,3 +186,20 @@ def test_behaviours_command_prints_committed_levels_against_both_references(caps
     assert f"{d4rl:6.1f} D4RL" in expert
     assert fedora_main(["behaviours", "walker2d"]) == 0
     assert "no v5 expert yet" in capsys.readouterr().out
+
+
+def test_cli_build_from_a_minari_dataset_by_id_and_by_directory(tmp_path, minari_root):
+    rng = np.random.default_rng(0)
+    episodes = [{"observations": rng.standard_normal((21, OBS_DIM)), "actions": rng.uniform(-1, 1, (20, ACT_DIM)),
+                 "rewards": rng.standard_normal(20), "terminations": np.arange(20) == 19,
+                 "truncations": np.zeros(20, dtype=bool)} for _ in range(10)]
+    directory = write_minari_dataset("mujoco/hopper/expert-v0", episodes, "Hopper-v5", "test", minari_root)
+    for index, source in enumerate(["mujoco/hopper/expert-v0", f"expert={directory}"]):
+        out = tmp_path / f"part{index}"
+        assert fedora_main(["data", "build", "Hopper-v5", "--spec", "expert=2", "--size", "40", "--out", str(out),
+                            "--from", source, "--no-progress"]) == 0
+        manifest = read_partition_manifest(out)
+        assert [c["transitions"] for c in manifest["clients"]] == [40, 40]
+        assert len(manifest["provenance"]["levels"]["expert"]["sha256"]) == 64
+    assert (read_partition_manifest(tmp_path / "part0")["provenance"]["levels"]["expert"]["sha256"]
+            == read_partition_manifest(tmp_path / "part1")["provenance"]["levels"]["expert"]["sha256"])
