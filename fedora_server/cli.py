@@ -25,7 +25,7 @@ from pathlib import Path
 from common.algorithm.batched import PRECISIONS
 from common.algorithm.device import DeviceError
 from common.data.formats import datasets_root
-from common.data.inspect import inspect_source
+from common.data.inspect import inspect_source, level_from_name
 from common.data.transitions import DatasetError
 from common.runs.baselines import run_offline_baseline
 from common.runs.benchmark import ENGINES, benchmark_local_update
@@ -51,7 +51,14 @@ from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour
 from common.tasks.mujoco import levels as mujoco_levels
-from common.tasks.mujoco.policies import BEHAVIOURS_DIR, ENV_FAMILIES, LEVELS
+from common.tasks.mujoco import MujocoTask
+from common.tasks.mujoco.policies import (
+    BEHAVIOURS_DIR,
+    ENV_FAMILIES,
+    LEVELS,
+    committed_levels,
+    load_behaviour_policy,
+)
 from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
 
@@ -134,7 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     behaviours = commands.add_parser("behaviours", help="measure the behaviour policies' returns")
     behaviours.add_argument("task", nargs="?", default=ExperimentConfig().task,
                             help="turtlebot (default), pendulum, hopper, halfcheetah or walker2d")
-    behaviours.add_argument("--episodes", type=positive_int, default=100, help="episodes per behaviour")
+    behaviours.add_argument("--episodes", type=positive_int, default=100,
+                            help="episodes per behaviour (scripted tasks; a MuJoCo task prints the returns its "
+                            "committed manifests record)")
 
     trajectories = commands.add_parser(
         "trajectories", help="TurtleBot: one trajectory plot of the behaviours and several runs' final policies")
@@ -308,12 +317,33 @@ def bench_command(args: argparse.Namespace) -> int:
 
 def behaviours_command(args: argparse.Namespace) -> int:
     task = get_task(args.task)
+    if isinstance(task, MujocoTask):  # committed policies: their manifests' measured returns, not a new rollout
+        print_committed_behaviours(task)
+        return 0
     for level in task.policy_levels:
         stats = evaluate_behaviour(task, level, args.episodes, seed=0)
         print(f"{task.name} {level:>14}: return {stats.mean_return:9.2f} ± {stats.std_return:7.2f}, "
               f"success {stats.success_rate:.0%}, collision {stats.collision_rate:.0%} "
               f"({args.episodes} episodes)")
     return 0
+
+
+def print_committed_behaviours(task: MujocoTask) -> None:
+    levels = committed_levels(task.env_id)
+    for manifest in levels:
+        level, normalized = manifest["level"], manifest["normalized"]
+        if level in task.policy_levels:
+            load_behaviour_policy(task.env_id, level)  # the policy itself is there and readable, not just its manifest
+        v5 = "no v5 expert yet" if normalized["v5"] is None else f"{normalized['v5']:6.1f} v5"
+        steps = f", step {manifest['env_steps']}" if manifest.get("env_steps") else ""
+        spread = f" ± {manifest['return_std']:7.1f}" if "return_std" in manifest else ""
+        episodes = manifest.get("eval_episodes") or manifest.get("episodes")
+        print(f"{task.name} {level:>14}: return {manifest['return_mean']:8.1f}{spread} "
+              f"({episodes} episodes, {manifest.get('algorithm', '?')}{steps}); normalized "
+              f"{normalized['d4rl']:6.1f} D4RL, {v5}")
+    missing = [level for level in LEVELS if level not in {m["level"] for m in levels}]
+    if missing:
+        print(f"{task.name}: not committed yet: {', '.join(missing)}")
 
 
 def trajectories_command(args: argparse.Namespace) -> int:
@@ -326,36 +356,43 @@ def add_data_commands(subparsers) -> None:
     """``fedora data train-behaviour|export-behaviour|build|inspect``; each carries ``args.handler``."""
     supported_envs = tuple(ENV_FAMILIES)
 
-    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TD3 behaviour policy online")
+    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TQC behaviour policy online")
     train.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
-    train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directory)")
+    train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directories)")
     train.add_argument("--total-steps", type=positive_int, default=1_000_000, help="environment steps in all")
-    train.add_argument("--run-dir", type=Path, default=None, help=f"default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__td3__<seed>")
+    train.add_argument("--run-dir", type=Path, default=None,
+                       help="committed state (default: behaviour-training/<env> in the checkout)")
+    train.add_argument("--local-dir", type=Path, default=None,
+                       help=f"the replay buffer (default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__tqc__<seed>)")
     train.add_argument("--eval-every", type=positive_int, default=10_000, help="steps between evaluations")
     train.add_argument("--checkpoint-every", type=positive_int, default=10_000,
-                       help="steps between resumable checkpoints (model and replay buffer)")
+                       help="steps between resumable checkpoints (learner state and replay buffer)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--status", action="store_true", help="print the run's evaluations and exit")
     train.set_defaults(handler=handle_train_behaviour)
 
-    export = subparsers.add_parser("export-behaviour", help="copy a run's expert/medium actors into behaviours/")
+    export = subparsers.add_parser("export-behaviour",
+                                   help="copy a run's expert/medium actors and medium-replay snapshots into behaviours/")
     export.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
     export.add_argument("--seed", type=int, default=0, help="the training run's seed")
     export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
     export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
-    export.add_argument("--episodes", type=positive_int, default=10, help="fresh episodes measuring each level")
-    export.add_argument("--with-medium-replay", action="store_true", help="also copy the medium-replay buffer (large)")
+    export.add_argument("--episodes", type=positive_int, default=20, help="fresh episodes measuring each level")
     export.set_defaults(handler=handle_export_behaviour)
 
     _add_build_commands(subparsers)
 
 
-def _run_dir(args) -> Path:
-    return args.run_dir or mujoco_levels.BEHAVIOUR_RUNS_DIR / f"{args.env_id}__td3__{args.seed}"
+def _run_dirs(args) -> tuple[Path, Path]:
+    """(committed, local) directories of the training run ``args`` names."""
+    from fedora_tools.behaviour_training import run_dirs  # reproduction tooling
+
+    committed, local = run_dirs(args.env_id, args.seed)
+    return args.run_dir or committed, getattr(args, "local_dir", None) or local
 
 
 def handle_train_behaviour(args) -> int:
-    # reproduction tooling, and its stable-baselines3 extra, only when asked for
+    # reproduction tooling, and its sbx / JAX extra, only when asked for
     from fedora_tools.behaviour_training import (
         BehaviourTrainingConfig,
         read_evaluations,
@@ -363,7 +400,7 @@ def handle_train_behaviour(args) -> int:
         train_behaviour,
     )
 
-    run_dir = _run_dir(args)
+    run_dir, local_dir = _run_dirs(args)
     if args.status:
         state, evaluations = read_state(run_dir), read_evaluations(run_dir)
         if state is None and not evaluations:
@@ -372,11 +409,13 @@ def handle_train_behaviour(args) -> int:
         if state is None:
             print(f"{run_dir}: no checkpoint yet (the first is at step {args.checkpoint_every})")
         else:
-            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, medium step {state['medium_step']}")
+            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, "
+                  f"fine snapshots until step {state['fine_snapshots_until']}")
         for record in evaluations:
             print(f"  step {record['step']:>8}  return {record['return_mean']:9.1f} ± {record['return_std']:.1f}")
         return 0
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     config = BehaviourTrainingConfig(
         env_id=args.env_id,
         seed=args.seed,
@@ -384,20 +423,15 @@ def handle_train_behaviour(args) -> int:
         eval_every=args.eval_every,
         checkpoint_every=args.checkpoint_every,
     )
-    train_behaviour(config, run_dir, progress=not args.no_progress)
+    train_behaviour(config, run_dir, local_dir, progress=not args.no_progress)
     print(f"{run_dir}: done")
     return 0
 
 
 def handle_export_behaviour(args) -> int:
-    from fedora_tools.behaviour_training import (
-        export_behaviours,  # reproduction tooling
-    )
+    from fedora_tools.behaviour_training import export_behaviours  # reproduction tooling
 
-    out = args.out or BEHAVIOURS_DIR
-    for path in export_behaviours(
-        args.env_id, _run_dir(args), out, eval_episodes=args.episodes, with_medium_replay=args.with_medium_replay
-    ):
+    for path in export_behaviours(args.env_id, _run_dirs(args)[0], args.out or BEHAVIOURS_DIR, args.episodes):
         print(path)
     return 0
 
@@ -427,6 +461,10 @@ def _add_build_commands(subparsers) -> None:
     build.add_argument(
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
     )
+    build.add_argument("--from", dest="sources", action="append", default=[], metavar="[LEVEL=]SOURCE",
+                       help="with --spec: read a level's data from a D4RL .hdf5 file or a Minari dataset id or "
+                       "directory instead of building it (repeatable; LEVEL= may be left out when the name says it, "
+                       "e.g. hopper-medium-replay-v2.hdf5)")
     build.add_argument("--overwrite", action="store_true", help="replace level datasets that already exist")
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
     build.set_defaults(handler=handle_build)
@@ -441,6 +479,8 @@ def _add_build_commands(subparsers) -> None:
 def handle_build(args) -> int:
     started = time.perf_counter()
     if args.spec is None:
+        if args.sources:
+            raise DatasetError("--from: names the data of a partition's levels, so it needs --spec")
         for level in [level.strip() for level in args.levels.split(",") if level.strip()]:
             dataset_id = mujoco_levels.build_dataset(
                 args.env_id,
@@ -472,10 +512,27 @@ def handle_build(args) -> int:
             num_envs=args.num_envs,
             action_noise=args.action_noise,
             progress=not args.no_progress,
+            sources=level_sources(args.sources),
         )
         print(f"wrote partition {out}")
     print(f"took {time.perf_counter() - started:.1f} s")
     return 0
+
+
+def level_sources(values: list[str]) -> dict[str, str]:
+    """``--from`` values -> {level: source}: ``LEVEL=SOURCE``, or a source whose name states its level."""
+    sources = {}
+    for value in values:
+        level, separator, source = value.partition("=")
+        if not separator or level not in LEVELS:
+            level, source = level_from_name(value, LEVELS), value
+            if level is None:
+                raise DatasetError(f"--from {value!r}: cannot tell its level from the name; write LEVEL=SOURCE "
+                                   f"(levels: {', '.join(LEVELS)})")
+        if level in sources:
+            raise DatasetError(f"--from {value!r}: level '{level}' already has source {sources[level]!r}")
+        sources[level] = source
+    return sources
 
 
 def handle_inspect(args) -> int:
