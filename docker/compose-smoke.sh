@@ -5,7 +5,7 @@
 #   2. the base image: PYTHON_IMAGE of docker/.env if it is here or can be pulled, else a minimal
 #      Debian with Python made by debootstrap and imported (Python of the same minor version);
 #   3. the image, with the classic builder, from a copy of this checkout holding real keys,
-#      certificates and volumes, with every Python package from a local wheelhouse (pip download
+#      certificates and volumes, with every Python package from a local wheelhouse (pip wheel
 #      of docker/requirements.lock and torch) on the private bridge; then a check that no key,
 #      certificate, .env, .git or volume went into the image;
 #   4. compose.yml: a 2-round insecure run, its summary and metrics checked;
@@ -212,7 +212,9 @@ lock_sum=$(cat docker/requirements.lock <(echo "torch==$torch_version") | sha256
 if [[ $(cat "$wheelhouse/.lock-sha256" 2>/dev/null) != "$lock_sum" ]]; then
     say "downloading the wheelhouse ($wheelhouse)"
     mkdir -p "$wheelhouse"
-    "$python" -m pip download --quiet --no-deps --only-binary=:all: -d "$wheelhouse" \
+    # pip wheel, not pip download --only-binary: a package published only as an sdist (rliable 1.2.0) is
+    # built into a wheel here, the rest are downloaded as they are.
+    "$python" -m pip wheel --quiet --no-deps -w "$wheelhouse" \
         -r docker/requirements.lock "torch==$torch_version" >"$state/pip-download.log" 2>&1 ||
         { tail -n 5 "$state/pip-download.log" >&2; die "pip download into $wheelhouse failed ($state/pip-download.log)"; }
     # A PEP 503 index of symlinks: /simple/<name>/<wheel>, so pip can use it as --index-url.
@@ -241,7 +243,10 @@ done
 work=$(mktemp -d /tmp/fedora-compose-smoke.XXXXXX)
 context=$work/context
 mkdir "$context"
-tar -C "$repo" --exclude=./.venv --exclude=./.ci-data --exclude=./runs --exclude=./.behaviour-runs -c . | tar -C "$context" -x
+# The checkout as git sees it (.git, tracked and not-ignored files), not the caches and run directories
+# beside it, which a job may be writing while this copies.
+(cd "$repo" && { printf '.git\0'; git ls-files -z --cached --others --exclude-standard; }) |
+    tar -C "$repo" --null --verbatim-files-from -T - -c | tar -C "$context" -x
 cd "$context/docker"
 bash ../deploy/make-certs.sh --out certs --sans "DNS:superlink" --clients 2 >/dev/null
 mkdir -p volumes/superlink-state volumes/runs volumes/client-000/data volumes/client-000/state \
