@@ -29,8 +29,13 @@ start() {
       XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
       setsid nohup nice -n 19 .venv/bin/fedora data train-behaviour "$env_id" --no-progress \
       >>"$LOCAL/$env_id.log" 2>&1 </dev/null &
-    echo $! >"$LOCAL/$env_id.pid"
-    echo "$env_id: started, pid $!, log $LOCAL/$env_id.log"
+    pid=$!
+    echo "$pid" >"$LOCAL/$env_id.pid"
+    # setsid makes a new session, and with the kernel's scheduler autogroups each session competes as one
+    # equal group whatever its members' nice value: the group itself must be niced (measured: three niced
+    # runs took 40 % of a core each from a nice-0 job until their autogroups were set to 19).
+    if [[ -w /proc/$pid/autogroup ]]; then echo 19 >"/proc/$pid/autogroup" || true; fi
+    echo "$env_id: started, pid $pid, log $LOCAL/$env_id.log"
   done
 }
 
