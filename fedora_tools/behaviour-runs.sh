@@ -19,6 +19,10 @@ start() {
     echo "the train extra is not installed: make .venv/.installed-stamp && .venv/bin/pip install -e '.[train,test]'" >&2
     exit 1
   fi
+  # setsid makes a new session, and with the kernel's scheduler autogroups a session competes as one group
+  # whatever its members' nice value, so the group is niced too (measured: three runs under plain nice 19
+  # took 40 % of a core each from a nice-0 job until their autogroups were set to 19).
+  NICE_SESSION='echo 19 >/proc/self/autogroup 2>/dev/null || true; exec nice -n 19 "$@"'
   for env_id in "$@"; do
     if running "$env_id"; then
       echo "$env_id: already running (pid $(cat "$LOCAL/$env_id.pid"))"
@@ -27,15 +31,10 @@ start() {
     # one thread each: torch, OpenMP and XLA would otherwise each spin up a pool per core
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
       XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
-      setsid nohup nice -n 19 .venv/bin/fedora data train-behaviour "$env_id" --no-progress \
+      setsid nohup bash -c "$NICE_SESSION" _ .venv/bin/fedora data train-behaviour "$env_id" --no-progress \
       >>"$LOCAL/$env_id.log" 2>&1 </dev/null &
-    pid=$!
-    echo "$pid" >"$LOCAL/$env_id.pid"
-    # setsid makes a new session, and with the kernel's scheduler autogroups each session competes as one
-    # equal group whatever its members' nice value: the group itself must be niced (measured: three niced
-    # runs took 40 % of a core each from a nice-0 job until their autogroups were set to 19).
-    if [[ -w /proc/$pid/autogroup ]]; then echo 19 >"/proc/$pid/autogroup" || true; fi
-    echo "$env_id: started, pid $pid, log $LOCAL/$env_id.log"
+    echo $! >"$LOCAL/$env_id.pid"
+    echo "$env_id: started, pid $!, log $LOCAL/$env_id.log"
   done
 }
 
