@@ -398,14 +398,20 @@ def partition_dir(config: ExperimentConfig) -> Path:
 
 def config_path(name: str | Path) -> Path:
     """A config file: a path that exists, else a packaged config by name (``pendulum`` or ``pendulum.yaml``)."""
+    return packaged_or_path(name, PACKAGED_CONFIGS, "config")
+
+
+def packaged_or_path(name: str | Path, packaged_dir: Path, kind: str) -> Path:
+    """``name`` if it is a file, else ``packaged_dir/<name>.yaml`` (also as ``<dir name>/<name>``), else an error
+    listing what is packaged."""
     path = Path(name)
     if path.is_file():
         return path
-    packaged = PACKAGED_CONFIGS / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
-    if packaged.is_file() and path.parent.name in ("", "configs"):
+    packaged = packaged_dir / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    if packaged.is_file() and path.parent.name in ("", packaged_dir.name):
         return packaged
-    available = ", ".join(sorted(p.stem for p in PACKAGED_CONFIGS.glob("*.yaml")))
-    raise ConfigError(f"{name}: no such config file (packaged configs: {available})")
+    available = ", ".join(sorted(p.stem for p in packaged_dir.glob("*.yaml")))
+    raise ConfigError(f"{name}: no such {kind} file (packaged {kind}s: {available})")
 
 
 # --- Flower run config: every field as a kebab-case key (`flwr run . --run-config "rounds=2 seed=1"`) ---

@@ -37,6 +37,7 @@ from common.runs.config import (
     ExperimentConfig,
     check_known_fields,
     load_config,
+    packaged_or_path,
     parse_overrides,
     to_dict,
 )
@@ -71,14 +72,7 @@ PACKAGED_EXPERIMENTS = PACKAGED_CONFIGS / "experiments"
 
 def experiment_path(name: str | Path) -> Path:
     """A file that exists, else a packaged experiment by name (``fig5-turtlebot``)."""
-    path = Path(name)
-    if path.is_file():
-        return path
-    packaged = PACKAGED_EXPERIMENTS / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
-    if packaged.is_file() and path.parent.name in ("", "experiments"):
-        return packaged
-    available = ", ".join(sorted(p.stem for p in PACKAGED_EXPERIMENTS.glob("*.yaml")))
-    raise ConfigError(f"{name}: no such experiment file (packaged experiments: {available})")
+    return packaged_or_path(name, PACKAGED_EXPERIMENTS, "experiment")
 
 
 def load_experiment(name: str | Path) -> Experiment:
