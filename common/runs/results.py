@@ -29,7 +29,7 @@ from rliable import library as rly
 from rliable import metrics as rly_metrics
 
 from common.files import write_json, write_with
-from common.runs.config import ALGORITHM_PRESETS, ConfigError
+from common.runs.config import ALGORITHM_PRESETS, ALGORITHMS, ConfigError
 from common.runs.recorder import read_metrics
 from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
 
@@ -192,10 +192,17 @@ def _has_fedora_weights(runs: list[FinishedRun]) -> bool:
 def write_report(paths: Sequence[Path], out: Path, title: str, command: str, note: str = "",
                  order: Sequence[str] = ()) -> dict[str, Any]:
     """results.json, report.md and the figures for the runs under ``paths``, into ``out``; cells named in
-    ``order`` (an experiment's grid order) first, in that order, the rest by name."""
+    ``order`` (an experiment's grid order) first, in that order, the rest by algorithm (as ALGORITHMS lists
+    them: FEDORA, its variants, the baselines), then name."""
     grouped = group_cells(find_runs(paths))
     rank = {name: index for index, name in enumerate(order)}
-    names = sorted(grouped, key=lambda name: (rank.get(name, len(rank)), name))
+    algorithms = {name: index for index, name in enumerate(ALGORITHMS)}
+
+    def position(name: str) -> tuple[int, int, str]:
+        algorithm = str(grouped[name][0].config.get("algorithm"))
+        return rank.get(name, len(rank)), algorithms.get(algorithm, len(algorithms)), name
+
+    names = sorted(grouped, key=position)
     cells = [cell_result(name, grouped[name]) for name in names]
     results = {"title": title, "command": command, "note": note, "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
                "cells": cells}
