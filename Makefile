@@ -8,11 +8,12 @@ ARGS ?=
 
 .PHONY: run test bench d3rlpy compose-smoke docker-lock
 
-$(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt
+$(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt fedora_tools/citylearn-requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet "$(TORCH)"
 	$(VENV)/bin/pip install --quiet -e ".[test]"
 	$(VENV)/bin/pip install --quiet --no-deps -r fedora_tools/d3rlpy-requirements.txt
+	$(VENV)/bin/pip install --quiet --no-deps -r fedora_tools/citylearn-requirements.txt
 	touch $(STAMP)
 
 # CQL and IQL (algorithm=cql|iql) through d3rlpy, without its gymnasium pin; make test installs it too.

@@ -49,7 +49,10 @@ from common.runs.recorder import write_resolved_config
 from common.runs.results import results_table, update_readme, write_report
 from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
-from common.tasks.base import evaluate_behaviour
+from common.tasks.base import evaluate_behaviour, normalized_score
+from common.tasks.citylearn import CityLearnTask
+from common.tasks.citylearn import load_payload as load_citylearn_payload
+from common.tasks.citylearn import load_manifest as load_citylearn_manifest
 from common.tasks.mujoco import levels as mujoco_levels
 from common.tasks.mujoco import MujocoTask
 from common.tasks.mujoco.policies import (
@@ -320,6 +323,9 @@ def behaviours_command(args: argparse.Namespace) -> int:
     if isinstance(task, MujocoTask):  # committed policies: their manifests' measured returns, not a new rollout
         print_committed_behaviours(task)
         return 0
+    if isinstance(task, CityLearnTask):
+        print_citylearn_behaviours(task)
+        return 0
     for level in task.policy_levels:
         stats = evaluate_behaviour(task, level, args.episodes, seed=0)
         print(f"{task.name} {level:>14}: return {stats.mean_return:9.2f} ± {stats.std_return:7.2f}, "
@@ -346,6 +352,17 @@ def print_committed_behaviours(task: MujocoTask) -> None:
         print(f"{task.name}: not committed yet: {', '.join(missing)}")
 
 
+def print_citylearn_behaviours(task: CityLearnTask) -> None:
+    references = task.reference_returns(Path())
+    for level in task.levels:
+        manifest = load_citylearn_manifest(level)
+        if level != task.random_level:
+            load_citylearn_payload(level)  # the policy itself is there and readable, not just its manifest
+        steps = f", SAC step {manifest['env_steps']}" if "env_steps" in manifest else ""
+        print(f"{task.name} {level:>7}: {manifest['return_mean']:8.1f} ± {manifest['return_std']:6.1f} kWh saved a "
+              f"week ({manifest['weeks']} weeks{steps}); normalized {normalized_score(manifest['return_mean'], references):6.1f}")
+
+
 def trajectories_command(args: argparse.Namespace) -> int:
     labels = plot_compared_runs(args.run_dirs, args.out)
     print(f"{args.out}: behaviours and {', '.join(labels)}")
@@ -356,10 +373,12 @@ def add_data_commands(subparsers) -> None:
     """``fedora data train-behaviour|export-behaviour|build|inspect``; each carries ``args.handler``."""
     supported_envs = tuple(ENV_FAMILIES)
 
-    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TQC behaviour policy online")
-    train.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
+    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TQC behaviour policy online; "
+                                  "citylearn: train SAC and export its levels")
+    train.add_argument("env_id", choices=(*supported_envs, "citylearn"), help="the MuJoCo environment, or citylearn")
     train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directories)")
-    train.add_argument("--total-steps", type=positive_int, default=1_000_000, help="environment steps in all")
+    train.add_argument("--total-steps", type=positive_int, default=None,
+                       help="environment steps in all (default: 1000000; citylearn: 40000)")
     train.add_argument("--run-dir", type=Path, default=None,
                        help="committed state (default: behaviour-training/<env> in the checkout)")
     train.add_argument("--local-dir", type=Path, default=None,
@@ -373,7 +392,7 @@ def add_data_commands(subparsers) -> None:
 
     export = subparsers.add_parser("export-behaviour",
                                    help="copy a run's expert/medium actors and medium-replay snapshots into behaviours/")
-    export.add_argument("env_id", choices=supported_envs, help="the MuJoCo environment")
+    export.add_argument("env_id", choices=(*supported_envs, "citylearn"), help="the MuJoCo environment, or citylearn")
     export.add_argument("--seed", type=int, default=0, help="the training run's seed")
     export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
     export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
@@ -400,6 +419,8 @@ def handle_train_behaviour(args) -> int:
         train_behaviour,
     )
 
+    if args.env_id == "citylearn":
+        return train_citylearn_behaviours(args)
     run_dir, local_dir = _run_dirs(args)
     if args.status:
         state, evaluations = read_state(run_dir), read_evaluations(run_dir)
@@ -419,7 +440,7 @@ def handle_train_behaviour(args) -> int:
     config = BehaviourTrainingConfig(
         env_id=args.env_id,
         seed=args.seed,
-        total_steps=args.total_steps,
+        total_steps=args.total_steps or 1_000_000,
         eval_every=args.eval_every,
         checkpoint_every=args.checkpoint_every,
     )
@@ -428,7 +449,26 @@ def handle_train_behaviour(args) -> int:
     return 0
 
 
+def train_citylearn_behaviours(args) -> int:
+    """SAC on CityLearn from scratch (train-behaviour), then its expert / high / low checkpoints into the
+    task's behaviours/ (both commands)."""
+    from fedora_tools.citylearn_behaviours import CityLearnSACConfig, export_levels, run_dir_for, train_sac
+
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    run_dir = args.run_dir or run_dir_for(args.seed)
+    if args.handler is handle_train_behaviour:
+        config = CityLearnSACConfig(seed=args.seed, total_steps=args.total_steps or CityLearnSACConfig.total_steps)
+        train_sac(config, run_dir, progress=not args.no_progress)
+    for path in export_levels(run_dir):
+        manifest = json.loads(path.read_text())
+        print(f"{path}: return {manifest['return_mean']:.1f} ± {manifest['return_std']:.1f} kWh saved a week, "
+              f"normalized {manifest['normalized']:.1f}")
+    return 0
+
+
 def handle_export_behaviour(args) -> int:
+    if args.env_id == "citylearn":
+        return train_citylearn_behaviours(args)
     from fedora_tools.behaviour_training import export_behaviours  # reproduction tooling
 
     for path in export_behaviours(args.env_id, _run_dirs(args)[0], args.out or BEHAVIOURS_DIR, args.episodes):

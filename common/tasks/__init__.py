@@ -7,11 +7,12 @@ Add a task by subclassing :class:`~common.tasks.base.Task` and listing it in :da
 from __future__ import annotations
 
 from common.tasks.base import Task, TaskError
+from common.tasks.citylearn import CITYLEARN
 from common.tasks.mujoco import HALFCHEETAH, HOPPER, WALKER2D
 from common.tasks.pendulum import PENDULUM
 from common.tasks.turtlebot import TURTLEBOT
 
-TASKS: dict[str, Task] = {task.name: task for task in (TURTLEBOT, PENDULUM, HOPPER, HALFCHEETAH, WALKER2D)}
+TASKS: dict[str, Task] = {task.name: task for task in (TURTLEBOT, PENDULUM, HOPPER, HALFCHEETAH, WALKER2D, CITYLEARN)}
 
 
 def get_task(name: str) -> Task:

@@ -3,7 +3,7 @@
 Levels follow D4RL: ``random`` (uniform actions), ``medium`` (a checkpoint at about a third of the expert's
 return), ``expert`` (the trained policy), ``medium-replay`` (the training replay buffer up to the medium
 checkpoint). A committed actor is a plain ReLU MLP with a tanh output (TD3's deterministic actor), saved as
-a torch payload that needs nothing but torch to run (:func:`actor_from_payload`); its manifest records the
+a torch payload that needs nothing but torch to run (:mod:`common.tasks.actors`); its manifest records the
 command, seed, steps, library versions and the return measured on fresh episodes.
 """
 
@@ -16,10 +16,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from torch import nn
 
 from common.data.provenance import SIMULATOR_PACKAGES, simulator_versions
 from common.data.transitions import DatasetError
+from common.tasks.actors import ACTOR_FORMAT, actor_from_payload, build_actor_mlp  # noqa: F401 (re-exported)
 from common.tasks.base import normalized_score as base_normalized_score
 
 LEVELS = ("random", "medium", "medium-replay", "expert")
@@ -31,7 +31,6 @@ D4RL_REFERENCE_RETURNS = {
     "walker2d": (1.629008, 4592.3),
 }
 BEHAVIOURS_DIR = Path(__file__).resolve().parent / "behaviours"  # package data: found in an installed copy too
-ACTOR_FORMAT = "fedora-behaviour-actor-v1"
 
 
 def resolve_env_id(env_id: str) -> str:
@@ -49,33 +48,6 @@ def check_level(level: str) -> str:
     if level not in LEVELS:
         raise DatasetError(f"level: unknown level '{level}' (expected one of {', '.join(LEVELS)})")
     return level
-
-
-def build_actor_mlp(obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...] | list[int]) -> nn.Sequential:
-    """The exported behaviour actor: ReLU MLP with a tanh output in [-1, 1] (TD3's deterministic actor)."""
-    layers: list[nn.Module] = []
-    width = obs_dim
-    for hidden in hidden_sizes:
-        layers += [nn.Linear(width, hidden), nn.ReLU()]
-        width = hidden
-    layers += [nn.Linear(width, action_dim), nn.Tanh()]
-    return nn.Sequential(*layers)
-
-
-def actor_from_payload(payload: dict) -> Callable[[np.ndarray], np.ndarray]:
-    """Deterministic ``obs batch [B, obs_dim] -> action batch [B, act_dim]`` from an :func:`export_actor` payload."""
-    net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
-    net.load_state_dict(payload["state_dict"])
-    net.eval()
-    low = np.asarray(payload["action_low"], dtype=np.float32)
-    high = np.asarray(payload["action_high"], dtype=np.float32)
-
-    def act(observations: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            squashed = net(torch.as_tensor(np.asarray(observations, dtype=np.float32))).numpy()
-        return low + 0.5 * (squashed + 1.0) * (high - low)  # SB3's unscale_action
-
-    return act
 
 
 def committed_file(env_id: str, level: str, suffix: str, behaviours_dir: str | Path | None = None) -> Path:

@@ -16,12 +16,11 @@ import numpy as np
 import torch
 
 from common.data.transitions import DatasetError
-from common.tasks.mujoco.policies import build_actor_mlp
+from common.tasks.actors import ExploringActor
 
 # The replay buffer's fields (stable-baselines3's names): ``dones`` are terminations or truncations,
 # ``timeouts`` the truncations among them.
 BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-LOG_STD_RANGE = (-20.0, 2.0)  # sbx's SquashedGaussianActor clips the log-std to this
 
 
 def snapshot_schedule(actors_dir: str | Path, up_to_step: int) -> list[tuple[int, Path]]:
@@ -35,29 +34,6 @@ def snapshot_schedule(actors_dir: str | Path, up_to_step: int) -> list[tuple[int
         if step < up_to_step:
             snapshots.append((step, path))
     return sorted(snapshots)
-
-
-class ExploringActor:
-    """A snapshot's stochastic policy: ``tanh(mean + std * noise)`` scaled to the action bounds."""
-
-    def __init__(self, payload: dict, path: Path):
-        if "log_std_head" not in payload:
-            raise DatasetError(f"{path}: snapshot has no log_std_head (only the deterministic actor); cannot explore")
-        net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
-        net.load_state_dict(payload["state_dict"])
-        self.features, self.mean = net[:-2], net[-2]  # [..., Linear, Tanh]: the features, the mean head
-        self.log_std = torch.nn.Linear(self.mean.in_features, self.mean.out_features)
-        self.log_std.load_state_dict(payload["log_std_head"])
-        self.low = np.asarray(payload["action_low"], dtype=np.float32)
-        self.high = np.asarray(payload["action_high"], dtype=np.float32)
-
-    def __call__(self, observation: np.ndarray, noise: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            features = self.features(torch.as_tensor(observation, dtype=torch.float32)[None])
-            mean = self.mean(features)[0].numpy()
-            log_std = np.clip(self.log_std(features)[0].numpy(), *LOG_STD_RANGE)
-        squashed = np.tanh(mean + np.exp(log_std) * noise)
-        return self.low + 0.5 * (squashed + 1.0) * (self.high - self.low)
 
 
 def load_snapshot(path: Path) -> ExploringActor:
