@@ -378,7 +378,7 @@ def add_data_commands(subparsers) -> None:
     train.add_argument("env_id", choices=(*supported_envs, "citylearn"), help="the MuJoCo environment, or citylearn")
     train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directories)")
     train.add_argument("--total-steps", type=positive_int, default=None,
-                       help="environment steps in all (default: 1000000; citylearn: 40000)")
+                       help="environment steps in all (default: 1000000; citylearn: 40500)")
     train.add_argument("--run-dir", type=Path, default=None,
                        help="committed state (default: behaviour-training/<env> in the checkout)")
     train.add_argument("--local-dir", type=Path, default=None,

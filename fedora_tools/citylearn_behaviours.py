@@ -2,8 +2,8 @@
 
 The paper's CityLearn data come from NeoRL, "collected by a SAC policy trained to 75 % and 25 % of the best
 performance level". Here: SAC (sbx-rl, JAX, the ``train`` extra) on ``fedora/CityLearn-v0`` for
-``total_steps`` environment steps, its actor snapshotted (every ``fine_every`` steps early on, every
-``eval_every`` after) and its deterministic policy evaluated every ``eval_every`` steps on ``eval_weeks``
+``total_steps`` environment steps, its actor snapshotted (densely early on, :attr:`CityLearnSACConfig.snapshot_phases`,
+every ``eval_every`` after) and its deterministic policy evaluated every ``eval_every`` steps on ``eval_weeks``
 (a fixed spread of the year's weeks). Export takes the best snapshot as
 ``expert``, evaluates every snapshot again acting as SAC acted (sampling), takes the ones nearest 75 % and
 25 % of the way from uniform random actions to that best as ``high`` and ``low``, measures each level (and
@@ -42,7 +42,7 @@ LEVEL_FRACTIONS = {"high": 0.75, "low": 0.25}  # of the way from random to the b
 @dataclass
 class CityLearnSACConfig:
     seed: int = 0
-    total_steps: int = 40_000  # about 240 weekly episodes
+    total_steps: int = 40_500  # about 240 weekly episodes
     learning_starts: int = 1_000
     batch_size: int = 256
     learning_rate: float = 3e-4
@@ -50,10 +50,10 @@ class CityLearnSACConfig:
     tau: float = 0.005
     hidden_sizes: tuple[int, ...] = (256, 256)
     eval_every: int = 1_500
-    # SAC's sampled return climbs from uniform random's to about 60 % of its final best within its first few
-    # hundred updates, so the low level lies there: snapshots every fine_every steps until fine_until
-    fine_every: int = 100
-    fine_until: int = 3_000
+    # SAC's sampled return climbs from about uniform random's to 65 % of its final best within its first 100
+    # updates and to 90 % within 200 (measured), so the low level lies there: snapshots every `every` steps
+    # until `until`, phase by phase from the first update, then every eval_every
+    snapshot_phases: tuple[tuple[int, int], ...] = ((10, 1_200), (100, 3_000))
     eval_weeks: tuple[int, ...] = field(default_factory=lambda: tuple(range(2, WEEKS, 6)))  # 9 weeks, a season apart
 
 
@@ -61,10 +61,19 @@ def run_dir_for(seed: int, root: Path = Path(".behaviour-runs")) -> Path:
     return root / f"citylearn__sac__{seed}"
 
 
+def fine_until(config: CityLearnSACConfig) -> int:
+    """The first step of the coarse snapshots (every ``eval_every``, each evaluated)."""
+    return config.snapshot_phases[-1][1] if config.snapshot_phases else config.learning_starts
+
+
 def snapshot_steps(config: CityLearnSACConfig) -> list[int]:
-    """Every ``fine_every`` steps from the first update to ``fine_until``, then every ``eval_every``."""
-    fine = range(config.learning_starts, config.fine_until, config.fine_every)
-    return sorted({*fine, *range(config.fine_until, config.total_steps + 1, config.eval_every), config.total_steps})
+    """The steps of :attr:`~CityLearnSACConfig.snapshot_phases`, then every ``eval_every`` to ``total_steps``."""
+    steps, start = {config.total_steps}, config.learning_starts
+    for every, until in config.snapshot_phases:
+        steps.update(range(start, until, every))
+        start = until
+    steps.update(range(fine_until(config), config.total_steps + 1, config.eval_every))
+    return sorted(step for step in steps if step <= config.total_steps)
 
 
 def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) -> Path:
@@ -82,7 +91,8 @@ def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) 
                 learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
                 tau=config.tau, policy_kwargs={"net_arch": list(config.hidden_sizes)}, seed=config.seed, verbose=0)
     weeks = list(config.eval_weeks)
-    random_return = float(week_returns(None, weeks, seed=config.seed).mean())
+    eval_envs = [gym.make(ENV_ID) for _ in weeks]
+    random_return = float(week_returns(None, weeks, seed=config.seed, envs=eval_envs).mean())
     write_json(run_dir / "run.json", {"config": asdict(config), "algorithm": ALGORITHM, "started": time.time(),
                                       "command": " ".join(shlex.quote(a) for a in sys.argv),
                                       "random_eval_return": random_return, "versions": library_versions()})
@@ -92,9 +102,9 @@ def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) 
             model.learn(total_timesteps=step - model.num_timesteps, reset_num_timesteps=False)
         payload = export_actor(model, ENV_ID)
         write_with(run_dir / "actors" / f"step{step}.pt", lambda stream, p=payload: torch.save(p, stream))
-        if step < config.fine_until:
+        if step < fine_until(config):
             continue
-        returns = week_returns(actor_from_payload(payload), weeks)
+        returns = week_returns(actor_from_payload(payload), weeks, envs=eval_envs)
         record = {"step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
                   "weeks": weeks, "time": time.time()}
         with open(run_dir / "evaluations.jsonl", "a") as stream:
@@ -102,7 +112,8 @@ def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) 
         if progress:
             print(f"step {step:>7}/{config.total_steps}: saved {record['return_mean']:8.1f} kWh a week "
                   f"(random {random_return:.1f}) | {time.time() - started:.0f} s", flush=True)
-    env.close()
+    for environment in (env, *eval_envs):
+        environment.close()
     return run_dir
 
 
@@ -126,11 +137,13 @@ def _snapshot(run_dir: Path, step: int) -> dict:
 
 def sampled_evaluations(run_dir: Path, weeks: list[int], seed: int) -> list[dict]:
     """Every snapshot acting as SAC acted (sampling), on the training evaluation's weeks."""
-    records = []
+    records, envs = [], [gym.make(ENV_ID) for _ in weeks]
     for step in sorted(int(path.stem[4:]) for path in (run_dir / "actors").glob("step*.pt")):
         policy = sampling_policy(_snapshot(run_dir, step), np.random.default_rng(seed + step))
-        returns = week_returns(policy, weeks)
+        returns = week_returns(policy, weeks, envs=envs)
         records.append({"step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std())})
+    for env in envs:
+        env.close()
     return records
 
 
@@ -141,6 +154,8 @@ def export_levels(run_dir: Path, behaviours_dir: Path = BEHAVIOURS_DIR) -> list[
     seed = run["config"]["seed"]
     deterministic = [json.loads(line) for line in (run_dir / "evaluations.jsonl").read_text().splitlines() if line]
     sampled = sampled_evaluations(run_dir, list(run["config"]["eval_weeks"]), seed)
+    write_with(run_dir / "sampled_evaluations.jsonl",
+               lambda stream: stream.write("".join(json.dumps(record) + "\n" for record in sampled).encode()))
     chosen = choose_levels(deterministic, sampled, run["random_eval_return"])
     behaviours_dir.mkdir(parents=True, exist_ok=True)
     common = {"env_id": ENV_ID, "algorithm": ALGORITHM, "citylearn": citylearn_version(),

@@ -68,6 +68,20 @@ def test_the_reward_is_the_grid_import_saved_against_idle_stores(env):
     assert random_week.shape == (1,) and random_week[0] < 0
 
 
+def charge_at_night(observations: np.ndarray) -> np.ndarray:
+    """Charge every store in the hours before 8 (observation 2 is the scaled hour), draw on them after."""
+    return np.where(observations[:, [2]] < 0.3, 0.3, -0.2) * np.ones(ACTION_DIM)
+
+
+def test_a_reused_environment_gives_the_same_week_as_a_fresh_one(env):
+    fresh = week_returns(charge_at_night, [26, 27])
+    reused = [gym.make(ENV_ID), env]
+    assert np.array_equal(week_returns(charge_at_night, [26, 27], envs=reused), fresh)
+    assert np.array_equal(week_returns(charge_at_night, [26, 27], envs=reused), fresh)
+    assert fresh[0] != fresh[1]
+    reused[0].close()
+
+
 def test_the_week_comes_from_the_reset_seed(env):
     weeks = [env.reset(seed=seed)[1]["week"] for seed in range(40)]
     assert weeks == [env.reset(seed=seed)[1]["week"] for seed in range(40)]

@@ -101,10 +101,12 @@ class CityLearnBehaviour:
 
 
 def week_returns(act: Callable[[np.ndarray], np.ndarray] | None, weeks: list[int] | range = range(WEEKS),
-                 seed: int = 0) -> np.ndarray:
+                 seed: int = 0, envs: list[gym.Env] | None = None) -> np.ndarray:
     """Each week's return under ``act`` (obs batch -> action batch; None: uniform random actions seeded with
-    ``seed``), the weeks stepped side by side so an actor runs on batches."""
-    envs = [gym.make(ENV_ID) for _ in weeks]
+    ``seed``), the weeks stepped side by side so an actor runs on batches; ``envs`` (one per week, reused
+    across calls) saves building them."""
+    own = envs is None
+    envs = [gym.make(ENV_ID) for _ in weeks] if own else envs
     observations = np.stack([env.reset(seed=seed, options={"week": week})[0] for env, week in zip(envs, weeks)])
     rng = np.random.default_rng(seed)
     returns, done = np.zeros(len(envs)), False
@@ -114,7 +116,7 @@ def week_returns(act: Callable[[np.ndarray], np.ndarray] | None, weeks: list[int
         observations = np.stack([step[0] for step in steps])
         returns += [step[1] for step in steps]
         done = all(step[3] for step in steps)  # every week has the same length
-    for env in envs:
+    for env in envs if own else ():
         env.close()
     return returns
 
