@@ -7,4 +7,6 @@ grid:
   algorithm: [fedora, fed-a, fed-ac, fed-ac-prox, hdafl, centralized]
   seed: [0, 1]
 note: >
-  Reduced from fig11-citylearn (150 rounds, 4 seeds).
+  Reduced from fig11-citylearn (150 rounds, 4 seeds). Not run yet: sized from the Hopper config's measured
+  12.4-14.7 s for a 10-client batched round of 380 local steps (CityLearn's networks differ only in their
+  first and last layers) plus about 10 s for each evaluation of 10 weeks, about 6-8 min a federated run.

@@ -7,4 +7,5 @@ grid:
   algorithm: [fedora, fed-a, fed-ac, fed-ac-prox, hdafl, centralized]
   seed: [0, 1, 2, 3]
 note: >
-  Paper setting. Not run here in full: fig11-citylearn-reduced was run instead (its note gives the cost).
+  Paper setting. Not run here: about 35-40 min a federated run by the measured Hopper round (see
+  fig11-citylearn-reduced's note), about 13 h for the grid.
