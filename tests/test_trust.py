@@ -45,6 +45,15 @@ honest_values = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
 huge = st.floats(min_value=-1e12, max_value=1e12, allow_nan=False)
 
 
+def test_the_cap_holds_when_the_other_weights_are_subnormal():
+    """Found by the property test below in CI: one weight 1 - tiny, the rest subnormal. Scaling the subnormal
+    weights by the free mass underflowed to 0, and renormalizing gave the capped client everything."""
+    weights = np.array([5e-324] * 24 + [1.0])
+    capped = cap_weights(weights, 0.5)
+    assert capped.max() <= 0.5 + 1e-12 and capped.sum() == pytest.approx(1.0)
+    assert capped[-1] == pytest.approx(0.5)
+
+
 @settings(max_examples=300, deadline=None)
 @given(data=st.data(), count=clients, liar_value=huge,
        liar_size=st.floats(min_value=1, max_value=1e12, allow_nan=False))

@@ -109,10 +109,11 @@ def cap_weights(weights: np.ndarray, cap: float) -> np.ndarray:
     for _ in range(count):
         free_mass = 1.0 - cap * capped.sum()
         free = np.where(capped, 0.0, weights)
-        if free.sum() > 0:
-            scaled = np.where(capped, cap, free * free_mass / free.sum())
-        else:
-            scaled = np.where(capped, cap, free_mass / max(int((~capped).sum()), 1))
+        # normalize before scaling: free * free_mass underflows to 0 when the free weights are subnormal
+        share = free / free.sum() if free.sum() > 0 else free
+        if not np.isclose(share.sum(), 1.0):  # all zero, or lost to underflow: split evenly
+            share = np.where(capped, 0.0, 1.0 / max(int((~capped).sum()), 1))
+        scaled = np.where(capped, cap, share * free_mass)
         over = (scaled > cap) & ~capped
         if not over.any():
             break
