@@ -13,15 +13,17 @@ environment; never from the server:
 
 from __future__ import annotations
 
-import logging
 import os
 import re
+import time
+from logging import INFO
 from pathlib import Path
 
 import numpy as np
 import torch
 from flwr.client import ClientApp, NumPyClient
 from flwr.common import ConfigRecord, Context
+from flwr.common.logger import log
 
 from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner, ModelSpec
@@ -36,10 +38,50 @@ from common.runs.config import (
     objective,
 )
 from common.seeds import client_seed
+from fedora_client import LOADING_STARTED
 
 STATE_KEY = "fedora"
 RUN_KEY = re.compile(r"[0-9a-f]{16,64}")  # the server's id of its run: names this run's state files
-log = logging.getLogger("fedora.client")
+APP_LOADED = time.time()
+start_up_reported = False
+
+
+class Clock:
+    """Wall time of the steps of one fit, for the client's one log line about where its round went."""
+
+    def __init__(self, steps: list[tuple[str, float]]) -> None:
+        self.last = time.time()
+        self.steps = steps
+
+    def mark(self, step: str) -> None:
+        now = time.time()
+        self.steps.append((step, now - self.last))
+        self.last = now
+
+    def line(self) -> str:
+        return ", ".join(f"{step} {seconds:.2f} s" for step, seconds in self.steps)
+
+
+def process_start_up_once() -> list[tuple[str, float]]:
+    """The process's start-up before its first fit: a deployed SuperNode's ClientApp process lives for one
+    message, so it pays this every round; a simulation worker lives for many, and reports it once."""
+    global start_up_reported
+    if start_up_reported:
+        return []
+    start_up_reported = True
+    return process_start_up() + [("app loaded to fit", time.time() - APP_LOADED)]
+
+
+def process_start_up() -> list[tuple[str, float]]:
+    """Seconds from this process's start to loading this app, and to the app loaded (Linux; else nothing)."""
+    try:
+        with open("/proc/self/stat") as stat, open("/proc/uptime") as uptime:
+            started_ticks = float(stat.read().rsplit(")", 1)[1].split()[19])
+            seconds_up = float(uptime.read().split()[0])
+    except (OSError, IndexError, ValueError):
+        return []
+    started = time.time() - seconds_up + started_ticks / os.sysconf("SC_CLK_TCK")
+    return [("process start to app loading", LOADING_STARTED - started), ("app imports", APP_LOADED - LOADING_STARTED)]
 
 
 class FedoraClient(NumPyClient):
@@ -55,6 +97,7 @@ class FedoraClient(NumPyClient):
         return {"client-name": self.name}
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
+        clock = Clock(process_start_up_once())
         experiment = from_json(str(config["experiment"]))
         source = self.dataset_path()
         dataset = load_npz(source)
@@ -62,14 +105,19 @@ class FedoraClient(NumPyClient):
         run_key = str(config.get("run-key", ""))
         if RUN_KEY.fullmatch(run_key) is None:
             raise ValueError(f"{self.name}: the server's fit config has no valid 'run-key' ({run_key!r})")
-        learner = self.restore_learner(experiment, dataset, float(config["max-action"]), run_key)
+        clock.mark("dataset")
+        learner = self.restore_learner(experiment, dataset, float(config["max-action"]), run_key, clock)
         expected = (learner.spec.actor_fingerprint(), learner.spec.critic_fingerprint())
         if (config["actor-fingerprint"], config["critic-fingerprint"]) != expected:
             raise ValueError(f"{self.name}: server model layout {config['actor-fingerprint']}, "
                              f"{config['critic-fingerprint']} does not match this client's {expected}")
         federated_critic = parameters[1] if experiment.federate_critic else None
-        update = learner.run_round(parameters[0], federated_critic, local_steps(experiment, len(dataset)))
+        steps = local_steps(experiment, len(dataset))
+        update = learner.run_round(parameters[0], federated_critic, steps)
+        clock.mark(f"round of {steps} local steps")
         self.save_learner(learner, run_key)
+        clock.mark("state saved")
+        log(INFO, "%s: %s", self.name, clock.line())
         return ClientReport(self.name, len(dataset), update, *expected).to_wire()
 
     def host_setting(self, key: str, default: str) -> str:
@@ -87,14 +135,16 @@ class FedoraClient(NumPyClient):
         return client_dataset_path(Path(directory).expanduser(), int(self.node_config["partition-id"]))
 
     def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float,
-                        run_key: str) -> LocalLearner:
+                        run_key: str, clock: Clock) -> LocalLearner:
         torch.set_num_threads(int(self.host_setting("torch-threads", "1")))
         spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
         learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
                                training_device(self.host_setting("device", "cpu")), client_seed(experiment.seed, self.name))
+        clock.mark("learner built")
         saved = self.saved_state(run_key)
         if saved is not None:
             learner.load_state_bytes(saved)
+            clock.mark("state restored")
         return learner
 
     def saved_state(self, run_key: str) -> bytes | None:
@@ -105,7 +155,7 @@ class FedoraClient(NumPyClient):
             return bytes(record["learner"])
         path = self.state_path(run_key)
         if path is not None and path.is_file():
-            log.info("%s: resuming FEDORA state from %s", self.name, path)
+            log(INFO, "%s: resuming FEDORA state from %s", self.name, path)
             return path.read_bytes()
         return None
 

@@ -22,12 +22,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.algorithm.adam import BETAS, EPSILON
 from common.algorithm.learner import LocalLearner, LocalObjective, ModelSpec
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
 
-BETAS = (0.9, 0.999)  # torch.optim.Adam's defaults, as LocalLearner uses them
-EPSILON = 1e-8
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -447,7 +446,7 @@ def _fill_critic(critic: StackedMLP, vector: np.ndarray, spec: ModelSpec, device
 
 
 def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: int) -> StackedAdam:
-    """torch.optim.Adam state dicts (one per client, possibly never stepped) as one StackedAdam; ``rows`` is
+    """Adam state dicts (torch.optim.Adam's layout, FusedAdam's) (one per client, possibly never stepped) as one StackedAdam; ``rows`` is
     how many members of the stack each client owns (actor 1, twin critic 2)."""
     parameters = net.parameters()
     moments = []
@@ -474,7 +473,7 @@ def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: 
 
 
 def _adam_state(optimizer: StackedAdam, client: int, rows: int, groups: list[dict[str, Any]]) -> dict[str, Any]:
-    """Client ``client``'s part as a torch.optim.Adam state dict that LocalLearner can load."""
+    """Client ``client``'s part as an Adam state dict (torch.optim.Adam's layout) that LocalLearner can load."""
     step = float(optimizer.steps[rows * client])
     state: dict[int, dict[str, torch.Tensor]] = {}
     if step > 0:

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from common.algorithm.adam import FusedAdam
 from common.algorithm.networks import Actor, TwinCritic
 from common.algorithm.packing import layout_fingerprint, pack, unpack_into
 from common.algorithm.report import LocalMetrics, LocalUpdate
@@ -125,8 +126,8 @@ class LocalLearner:
         self.federated_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.previous_actor = copy.deepcopy(self.actor).requires_grad_(False)
         # fused: one kernel for all parameters instead of a dozen small ops each (CPU and CUDA)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=actor_lr, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr, fused=True)
+        self.actor_optimizer = FusedAdam(list(self.actor.parameters()), actor_lr)
+        self.critic_optimizer = FusedAdam(list(self.critic.parameters()), critic_lr)
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
         self.decay = 1.0  # weight on L_local; multiplied by delta when the federation looks better
@@ -219,7 +220,7 @@ class LocalLearner:
             target = self.critic_target(r, s2, done)
         q = self.critic(s, a)  # [2, batch]
         loss = ((q - target) ** 2).mean(dim=1).sum()  # mse(Q_1, y) + mse(Q_2, y), as TD3
-        self.critic_optimizer.zero_grad(set_to_none=True)
+        self.critic_optimizer.zero_grad()
         loss.backward()
         self.critic_optimizer.step()
         return loss.detach()
@@ -245,7 +246,7 @@ class LocalLearner:
         self.critic.requires_grad_(False)  # the actor loss differentiates through Q_1, not into its weights
         try:
             loss, bc = self.actor_loss(s, a, federated_actions, previous_actions)
-            self.actor_optimizer.zero_grad(set_to_none=True)
+            self.actor_optimizer.zero_grad()
             loss.backward()
         finally:
             self.critic.requires_grad_(True)

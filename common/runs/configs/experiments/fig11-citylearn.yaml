@@ -7,5 +7,5 @@ grid:
   algorithm: [fedora, fed-a, fed-ac, fed-ac-prox, hdafl, centralized]
   seed: [0, 1, 2, 3]
 note: >
-  Paper setting. Not run here: about 35-40 min a federated run by the measured Hopper round (see
-  fig11-citylearn-reduced's note), about 13 h for the grid.
+  Paper setting. Not run here: a federated run of 150 rounds is about 1 h by fig11-citylearn-reduced's
+  measured 20-27 s round, about 24 h for the grid.
