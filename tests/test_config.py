@@ -64,6 +64,14 @@ def test_bad_values_name_the_field(override, field):
         load_config(None, [override])
 
 
+def test_bf16_is_refused_where_it_would_silently_run_fp32():
+    with pytest.raises(ConfigError, match="field 'precision'.*engine batched"):
+        load_config(None, ["precision=bf16"])
+    with pytest.raises(ConfigError, match="field 'precision'.*fp32 for algorithm centralized"):
+        load_config(None, ["precision=bf16", "engine=batched", "algorithm=centralized"])
+    assert load_config(None, ["precision=bf16", "engine=batched"]).precision == "bf16"
+
+
 def test_not_a_mapping(tmp_path):
     path = tmp_path / "list.yaml"
     path.write_text("- 1\n- 2\n")

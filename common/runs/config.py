@@ -293,6 +293,9 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(config.precision in PRECISIONS, "precision", f"one of {', '.join(PRECISIONS)}")
     require(config.precision == "fp32" or config.engine == "batched", "precision",
             "fp32 with engine flower (bf16 needs engine batched)")
+    # the offline baselines train on the single learner, which has no bf16 path: refuse rather than run fp32
+    require(config.precision == "fp32" or config.algorithm not in OFFLINE_ALGORITHMS, "precision",
+            f"fp32 for algorithm {config.algorithm} (bf16 is the batched engine's, for the federated algorithms)")
     require(bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
             "client_mix", "a mapping of level: client count with at least one client")
     require(1 <= config.clients_per_round <= config.num_clients, "clients_per_round",
