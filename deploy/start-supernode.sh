@@ -86,8 +86,7 @@ if [[ $isolation == process ]]; then
 fi
 
 echo "SuperNode $name -> $superlink (dataset $dataset, state $state_dir)"
-# the SuperExec looks for a message to start a ClientApp for every second by default; every 0.1 s it costs nothing
-FLWR_SUPEREXEC_TASK_POLL_INTERVAL=${FLWR_SUPEREXEC_TASK_POLL_INTERVAL:-0.1} FLWR_HOME=$state_dir/flwr-home exec flower-supernode \
+FLWR_HOME=$state_dir/flwr-home exec flower-supernode \
     --superlink "$superlink" \
     --root-certificates "$(absolute_path "$ca_cert")" \
     --auth-supernode-private-key "$(absolute_path "$key")" \

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from flwr.common import Context
 from flwr.common.logger import log
-from flwr.server import ServerApp, ServerAppComponents, ServerConfig
+from flwr.server import Server, ServerApp, ServerAppComponents, ServerConfig, SimpleClientManager
 
 from common.runs.config import (
     ConfigError,
@@ -65,8 +65,12 @@ def server_fn(context: Context) -> ServerAppComponents:
         log(INFO, "%s", server.finish(server.completed_rounds))  # the last round was checkpointed, not summarised
     log(INFO, "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds", run_dir, config.task,
         config.algorithm, config.num_clients, config.clients_per_round, config.rounds)
+    flower_server = Server(client_manager=SimpleClientManager(), strategy=FedoraStrategy(server))
+    # Flower's legacy server waits for each reply in a thread pool whose default size is the host's CPU count
+    # + 4: on a 2-core server only 6 of a round's clients would have a message in flight, the rest a round later
+    flower_server.set_max_workers(config.clients_per_round)
     return ServerAppComponents(
-        strategy=FedoraStrategy(server),
+        server=flower_server,
         config=ServerConfig(num_rounds=server.remaining_rounds, round_timeout=config.round_timeout_s),
     )
 

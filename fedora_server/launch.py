@@ -198,11 +198,9 @@ def is_alive(pid: int) -> bool:
 
 def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str, str]:
     """The environment of a launch's processes; ``host`` adds the clients' host settings (FEDORA_*)."""
-    # RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO=0: the behaviour Ray's FutureWarning announces, so it does not warn.
-    # FLWR_SUPEREXEC_TASK_POLL_INTERVAL: a SuperNode's SuperExec looks for a message to start a ClientApp for
-    # every second by default, half a second of each round on average; a local poll every 0.1 s costs nothing.
+    # RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO=0: the behaviour Ray's FutureWarning announces, so it does not warn
     env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1", RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO="0",
-               FLWR_SUPEREXEC_TASK_POLL_INTERVAL="0.1", **(host or {}))
+               **(host or {}))
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
     return env
 

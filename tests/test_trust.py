@@ -253,6 +253,19 @@ def test_a_run_checkpointed_but_not_summarised_after_its_last_round_finishes_on_
     assert (run_dir / "policy.npz").is_file()
 
 
+def test_every_sampled_client_has_its_message_in_flight_at_once(tmp_path):
+    """Flower's legacy server waits for replies in a thread pool sized by the host's CPUs (6 here): the
+    ServerApp sizes it to the round, or a 10-client round on a 2-core server runs in two waves."""
+    config = load_config(None, ["task=pendulum", "rounds=1", "hidden_sizes=8,8", "transitions_per_client=50",
+                                "client_mix={expert: 12}", "clients_per_round=11", f"data_dir={tmp_path / 'd'}"])
+    run_dir = tmp_path / "run"
+    context = Context(run_id=1, node_id=0, node_config={}, state=RecordDict(),
+                      run_config={"config-file": str(write_resolved_config(run_dir, config)), "run-dir": str(run_dir)})
+    components = server_fn(context)
+    assert components.server.max_workers == 11
+    assert components.server.strategy.__class__.__name__ == "FedoraStrategy"
+
+
 def test_resume_with_a_different_config_is_an_error(tmp_path, capsys):
     run_dir = tmp_path / "run"
     write_resolved_config(run_dir, load_config(None, ["rounds=3", f"data_dir={tmp_path}"]))

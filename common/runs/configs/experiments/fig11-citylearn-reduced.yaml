@@ -7,6 +7,6 @@ grid:
   algorithm: [fedora, fed-a, fed-ac, centralized]
   seed: [0, 1]
 note: >
-  Reduced from fig11-citylearn (6 algorithms, 150 rounds, 4 seeds). Ran here: a 10-client batched round
-  took 20-27 s (2 threads, fp32), a federated run about 15 min with its evaluations, the grid about 2 h.
-  Fed-AC-Prox and HDAFL are in fig11-citylearn only.
+  Reduced from fig11-citylearn (6 algorithms, 150 rounds, 4 seeds). Ran here in about 1 h 30 min: a 10-client
+  batched round took 15-23 s on the quiet machine (2 threads, fp32), a federated run 9-14 min with its
+  evaluations. Fed-AC-Prox and HDAFL are in fig11-citylearn only.
