@@ -1,0 +1,53 @@
+name: precision-hopper/fedora
+task: hopper
+algorithm: fedora
+seed: 0
+client_mix:
+  expert: 5
+  medium: 5
+transitions_per_client: 5000
+data_dir: /work/fedora-data
+partition_dir: ''
+rounds: 50
+clients_per_round: 10
+local_epochs: 20
+round_timeout_s: 600.0
+min_fit_clients: 1
+hidden_sizes:
+- 256
+- 256
+actor_lr: 0.0003
+critic_lr: 0.0003
+batch_size: 256
+discount: 0.99
+tau: 0.005
+policy_noise: 0.2
+noise_clip: 0.5
+policy_delay: 2
+td3bc_alpha: 2.5
+actor_temperature: 0.1
+critic_temperature: 0.1
+decay_rate: 0.995
+weighting: fedora
+federate_critic: true
+optimistic_critic: true
+federated_proximal: 1.0
+previous_proximal: 1.0
+local_decay: true
+personal_actor_layers: 0
+fedprox_mu: 1.0
+offline_steps: 0
+rebalance_temperature: 0.1
+value_guard: false
+value_guard_band: 3.0
+dataset_size_ratio: 10.0
+max_client_weight: 1.0
+eval_every: 5
+eval_episodes: 10
+final_eval_episodes: 10
+engine: batched
+precision: bf16
+device: cpu
+torch_threads: 1
+parallel_clients: 2
+output_dir: /work/main/results/precision-hopper/runs
