@@ -33,8 +33,8 @@ class FusedAdam:
     @torch.no_grad()
     def step(self) -> None:
         if not self.steps:  # lazily, as torch does: a never-stepped optimizer has an empty state
-            self.first = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.parameters]
-            self.second = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.parameters]
+            self.first = [torch.zeros_like(p) for p in self.parameters]
+            self.second = [torch.zeros_like(p) for p in self.parameters]
             self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in self.parameters]
         torch._foreach_add_(self.steps, 1)
         torch._fused_adam_(self.parameters, [p.grad for p in self.parameters], self.first, self.second, [],

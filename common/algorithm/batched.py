@@ -446,8 +446,8 @@ def _fill_critic(critic: StackedMLP, vector: np.ndarray, spec: ModelSpec, device
 
 
 def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: int) -> StackedAdam:
-    """Adam state dicts (torch.optim.Adam's layout, FusedAdam's) (one per client, possibly never stepped) as one StackedAdam; ``rows`` is
-    how many members of the stack each client owns (actor 1, twin critic 2)."""
+    """Adam state dicts in torch.optim.Adam's layout (one per client, possibly never stepped) as one StackedAdam;
+    ``rows`` is how many members of the stack each client owns (actor 1, twin critic 2)."""
     parameters = net.parameters()
     moments = []
     for index, parameter in enumerate(parameters):
