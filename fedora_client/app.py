@@ -8,7 +8,11 @@ environment; never from the server:
   ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host;
 * ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run);
 * ``device`` / ``$FEDORA_DEVICE`` (cpu, cuda or auto; default cpu) and ``torch-threads`` /
-  ``$FEDORA_TORCH_THREADS`` (default 1).
+  ``$FEDORA_TORCH_THREADS`` (default 1);
+* ``client-worker`` / ``$FEDORA_CLIENT_WORKER``: ``on`` (default) or ``off``. A deployed SuperNode starts a
+  ``flwr-clientapp`` process per message; with ``on`` that process hands its fit to the SuperNode's client
+  worker (:mod:`fedora_client.worker`, started on first use), so torch is imported once per SuperNode, not
+  once per round. This module imports no torch for that reason: the learner loads only where it trains.
 """
 
 from __future__ import annotations
@@ -20,46 +24,20 @@ from logging import INFO
 from pathlib import Path
 
 import numpy as np
-import torch
 from flwr.client import ClientApp, NumPyClient
 from flwr.common import ConfigRecord, Context
 from flwr.common.logger import log
 
-from common.algorithm.device import training_device
-from common.algorithm.learner import LocalLearner, ModelSpec
-from common.algorithm.report import ClientReport
 from common.data.partitions import client_dataset_path, client_name
-from common.data.transitions import TransitionDataset, check_matches_model, load_npz
 from common.files import write_with
-from common.runs.config import (
-    ExperimentConfig,
-    from_json,
-    local_steps,
-    objective,
-)
-from common.seeds import client_seed
 from fedora_client import LOADING_STARTED
+from fedora_client.delegate import fit_in_worker, runs_one_message_per_process
+from fedora_client.task import FitResult, FitTask
 
 STATE_KEY = "fedora"
 RUN_KEY = re.compile(r"[0-9a-f]{16,64}")  # the server's id of its run: names this run's state files
 APP_LOADED = time.time()
 start_up_reported = False
-
-
-class Clock:
-    """Wall time of the steps of one fit, for the client's one log line about where its round went."""
-
-    def __init__(self, steps: list[tuple[str, float]]) -> None:
-        self.last = time.time()
-        self.steps = steps
-
-    def mark(self, step: str) -> None:
-        now = time.time()
-        self.steps.append((step, now - self.last))
-        self.last = now
-
-    def line(self) -> str:
-        return ", ".join(f"{step} {seconds:.2f} s" for step, seconds in self.steps)
 
 
 def process_start_up_once() -> list[tuple[str, float]]:
@@ -97,28 +75,31 @@ class FedoraClient(NumPyClient):
         return {"client-name": self.name}
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
-        clock = Clock(process_start_up_once())
-        experiment = from_json(str(config["experiment"]))
-        source = self.dataset_path()
-        dataset = load_npz(source)
-        check_matches_model(dataset, int(config["obs-dim"]), int(config["action-dim"]), str(source))
+        timings = process_start_up_once()
         run_key = str(config.get("run-key", ""))
         if RUN_KEY.fullmatch(run_key) is None:
             raise ValueError(f"{self.name}: the server's fit config has no valid 'run-key' ({run_key!r})")
-        clock.mark("dataset")
-        learner = self.restore_learner(experiment, dataset, float(config["max-action"]), run_key, clock)
-        expected = (learner.spec.actor_fingerprint(), learner.spec.critic_fingerprint())
-        if (config["actor-fingerprint"], config["critic-fingerprint"]) != expected:
-            raise ValueError(f"{self.name}: server model layout {config['actor-fingerprint']}, "
-                             f"{config['critic-fingerprint']} does not match this client's {expected}")
-        federated_critic = parameters[1] if experiment.federate_critic else None
-        steps = local_steps(experiment, len(dataset))
-        update = learner.run_round(parameters[0], federated_critic, steps)
-        clock.mark(f"round of {steps} local steps")
-        self.save_learner(learner, run_key)
-        clock.mark("state saved")
-        log(INFO, "%s: %s", self.name, clock.line())
-        return ClientReport(self.name, len(dataset), update, *expected).to_wire()
+        task = FitTask(self.name, parameters, dict(config), str(self.dataset_path()), self.saved_state(run_key),
+                       int(self.host_setting("torch-threads", "1")), self.host_setting("device", "cpu"))
+        result, where = self.run(task)
+        self.save_state(result.state, run_key)
+        log(INFO, "%s%s: %s", self.name, where, ", ".join(f"{step} {seconds:.2f} s"
+                                                         for step, seconds in timings + result.timings))
+        return result.wire
+
+    def run(self, task: FitTask) -> tuple[FitResult, str]:
+        """In this SuperNode's client worker when this process lives for one message (and the node config
+        does not say ``client-worker = off``); else here."""
+        if runs_one_message_per_process() and self.host_setting("client-worker", "on") != "off":
+            delegated = fit_in_worker(task)
+            if delegated is not None:
+                return delegated[0], f" (in client worker {delegated[1]})"
+        started = time.time()
+        from fedora_client.fit import run_fit  # torch and the learner: only in the process that trains
+
+        imported = [("learner code imported", time.time() - started)]
+        result = run_fit(task)
+        return FitResult(result.wire, result.state, imported + result.timings), ""
 
     def host_setting(self, key: str, default: str) -> str:
         """A setting of this client's host: its node config, else ``$FEDORA_<KEY>``, else ``default``."""
@@ -134,19 +115,6 @@ class FedoraClient(NumPyClient):
                              "partition-dir (or $FEDORA_PARTITION_DIR)")
         return client_dataset_path(Path(directory).expanduser(), int(self.node_config["partition-id"]))
 
-    def restore_learner(self, experiment: ExperimentConfig, dataset: TransitionDataset, max_action: float,
-                        run_key: str, clock: Clock) -> LocalLearner:
-        torch.set_num_threads(int(self.host_setting("torch-threads", "1")))
-        spec = ModelSpec(dataset.obs_dim, dataset.action_dim, max_action, tuple(experiment.hidden_sizes))
-        learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
-                               training_device(self.host_setting("device", "cpu")), client_seed(experiment.seed, self.name))
-        clock.mark("learner built")
-        saved = self.saved_state(run_key)
-        if saved is not None:
-            learner.load_state_bytes(saved)
-            clock.mark("state restored")
-        return learner
-
     def saved_state(self, run_key: str) -> bytes | None:
         """This run's learner state: Flower's Context.state, else the state-dir file of this run (a restarted
         SuperNode, or a resumed run). Another run's state is never picked up."""
@@ -159,8 +127,7 @@ class FedoraClient(NumPyClient):
             return path.read_bytes()
         return None
 
-    def save_learner(self, learner: LocalLearner, run_key: str) -> None:
-        payload = learner.state_bytes()
+    def save_state(self, payload: bytes, run_key: str) -> None:
         self.context.state.config_records[STATE_KEY] = ConfigRecord({"learner": payload, "run-key": run_key})
         path = self.state_path(run_key)
         if path is not None:

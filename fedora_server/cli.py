@@ -3,7 +3,7 @@
   fedora run [CONFIG] [--set key=value ...] [--processes]        the main job
   fedora experiment EXPERIMENT.yaml [--seeds 0,1] [--only CELL]  a grid of runs, then its report
   fedora report RUN_OR_EXPERIMENT_DIR ... [--out DIR]            tables and figures from finished runs
-  fedora bench [--steps N] [--device cpu|cuda] [--threads N]     local-update steps/s
+  fedora bench [--clients N] [--engine E] [--precision P] [--json]  local-update steps/s
   fedora behaviours [TASK]                                       behaviour policies' own returns
   fedora trajectories RUN_DIR ... [--out PNG]                    paths of several runs' final policies
   fedora data train-behaviour|export-behaviour|build|inspect     MuJoCo behaviour policies and datasets
@@ -23,7 +23,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from common.algorithm.batched import PRECISIONS
-from common.algorithm.device import DeviceError
+from common.algorithm.device import BF16_EMULATED, DeviceError
 from common.data.formats import datasets_root
 from common.data.inspect import inspect_source, level_from_name
 from common.data.transitions import DatasetError
@@ -130,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser(
         "bench", help="local-update steps/s of the full FEDORA loss (Hopper-sized nets, batch 256, |D_i| 5000)")
     bench.add_argument("--steps", type=positive_int, default=2000, help="local steps timed, per client")
+    bench.add_argument("--warmup", type=positive_int, default=200, help="untimed local steps first, per client")
     bench.add_argument("--clients", type=positive_int, default=1, help="clients updated in one round")
     bench.add_argument("--engine", choices=ENGINES, default="single",
                        help="single: one learner per client, in turn; batched: all clients as one computation")
@@ -306,13 +307,15 @@ def bench_command(args: argparse.Namespace) -> int:
     try:
         result = benchmark_local_update(steps=args.steps, clients=args.clients, engine=args.engine,
                                         precision=args.precision, obs_dim=args.obs_dim, action_dim=args.action_dim,
-                                        device=args.device, threads=args.threads)
+                                        device=args.device, threads=args.threads, warmup=args.warmup)
     except (ValueError, RuntimeError) as error:  # an unknown device, a missing CUDA, bf16 on the single engine
         raise ConfigError(f"bench: {error}") from None
     print(f"FEDORA local update, {result['clients']} client(s), {result['engine']} engine, {result['precision']}, "
           f"obs {args.obs_dim}, act {args.action_dim}, batch {result['batch_size']}, {result['device']} "
           f"({result['threads']} threads): {result['client_steps_per_s']:.1f} client steps/s "
-          f"({result['steps']} steps per client in {result['seconds']:.2f} s)")
+          f"({result['steps']} steps per client in {result['seconds']:.2f} s) on {result['processor']}")
+    if result["precision"] == "bf16" and not result["native_bf16"]:
+        print(BF16_EMULATED)
     if args.json:
         print(json.dumps(result))
     return 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
+from fedora_server.cli import main as fedora_main
 
 SPEC = ModelSpec(obs_dim=5, action_dim=2, max_action=1.0, hidden_sizes=(32, 32))
 SIZES = (300, 520, 260)  # different |D_i|: different K, and a different policy-delay phase after round 1
@@ -79,3 +82,14 @@ def test_bf16_stays_close_and_keeps_float32_state():
     assert all(t.dtype == torch.float32 for t in batched.actor.parameters() + batched.critic.parameters())
     for mine, fp32 in zip(got, expected):
         assert np.all(np.isfinite(mine.actor_vector)) and np.abs(mine.actor_vector - fp32.actor_vector).max() < 0.05
+
+
+def test_bench_json_is_the_last_line_and_names_the_machine(capsys):
+    assert fedora_main(["bench", "--clients", "2", "--engine", "batched", "--steps", "3", "--warmup", "2",
+                        "--threads", "1", "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    assert {"client_steps_per_s", "clients", "precision", "device", "threads", "engine", "processor",
+            "native_bf16"} <= set(result)
+    assert result["clients"] == 2 and result["engine"] == "batched" and result["threads"] == 1
+    assert result["client_steps_per_s"] > 0 and result["processor"] in lines[0]

@@ -45,14 +45,24 @@ def check_run_dir(run_dir: Path, rounds: int) -> dict:
     return summary
 
 
-def no_flower_process_left(run_dir: Path) -> None:
-    """Nothing this run started may outlive it: look for processes whose FLWR_HOME is this run's."""
+def no_flower_process_left(run_dir: Path, grace_s: float = 10.0) -> None:
+    """Nothing this run started may outlive it: no process whose FLWR_HOME is this run's, once ``grace_s``
+    has passed (a SuperNode's client worker notices within a second or two that its SuperNode is gone)."""
     marker = f"FLWR_HOME={run_dir / '.flwr'}".encode()
-    for environ in Path("/proc").glob("[0-9]*/environ"):
-        try:
-            assert marker not in environ.read_bytes(), f"process {environ.parent.name} outlived the run"
-        except (PermissionError, FileNotFoundError, ProcessLookupError):
-            continue
+    deadline = time.monotonic() + grace_s
+    while True:
+        left = [environ.parent.name for environ in Path("/proc").glob("[0-9]*/environ") if holds(environ, marker)]
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert not left, f"processes {left} outlived the run"
+
+
+def holds(environ: Path, marker: bytes) -> bool:
+    try:
+        return marker in environ.read_bytes()
+    except (PermissionError, FileNotFoundError, ProcessLookupError):
+        return False
 
 
 @pytest.mark.parametrize("algorithm", ["fedora", "hdafl"])
@@ -74,7 +84,10 @@ def test_simulation_runtime_runs_a_tiny_federation(tmp_path, algorithm):
 def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
     process, run_dir = run_fedora(tmp_path, "--processes")
     check_run_dir(run_dir, rounds=2)
-    assert len(list((run_dir / "logs").glob("supernode-*.log"))) == 2
+    logs = sorted((run_dir / "logs").glob("supernode-*.log"))
+    assert len(logs) == 2
+    for log in logs:  # each SuperNode's ClientApp processes handed both rounds' fits to its client worker
+        assert log.read_text().count(" (in client worker ") == 2, log.read_text()[-3000:]
     state_files = sorted(p.name for p in (run_dir / "client-state").glob("*/*.pt"))  # <state-dir>/<run key>/
     assert state_files == ["client-000.pt", "client-001.pt"]
     no_flower_process_left(run_dir)

@@ -1,8 +1,14 @@
-"""Device selection shared by clients, the server's evaluator and the benchmark."""
+"""Device selection shared by clients, the server's evaluator and the benchmark, and what a device can do."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
+
+
+BF16_EMULATED = ("warning: precision bf16 on a device without native bfloat16 (a CPU without AVX512-BF16 or AMX): "
+                 "its matmuls run emulated, many times slower than fp32")
 
 
 class DeviceError(ValueError):
@@ -16,3 +22,21 @@ def training_device(requested: str) -> torch.device:
     if requested == "cuda" and not torch.cuda.is_available():
         raise DeviceError("config field 'device' = 'cuda' but no CUDA device is available; use 'cpu' or 'auto'")
     return torch.device(requested)
+
+
+def has_native_bf16(device: torch.device) -> bool:
+    """Whether bfloat16 matmuls run in hardware: on a CPU without AVX512-BF16 or AMX, oneDNN emulates them
+    (measured on an AVX2-only AMD EPYC: 1.2 GFLOP/s against fp32's 86 at 256^3)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+
+
+def processor_name(device: torch.device) -> str:
+    """The chip a measurement ran on, so that figures from different machines are not compared unawares."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
+    model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown CPU")
+    return f"{model} ({torch.backends.cpu.get_cpu_capability()})"

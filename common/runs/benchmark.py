@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
+from common.algorithm.device import has_native_bf16, processor_name
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -66,7 +67,8 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     elapsed = time.perf_counter() - start
     return {"client_steps_per_s": clients * steps / elapsed, "steps_per_second": steps / elapsed,
             "clients": clients, "engine": engine, "precision": precision, "device": device,
-            "threads": torch.get_num_threads(), "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
+            "threads": torch.get_num_threads(), "processor": processor_name(target),
+            "native_bf16": has_native_bf16(target), "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
             "dataset_size": dataset_size, "obs_dim": obs_dim, "action_dim": action_dim}
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import training_device
+from common.algorithm.device import BF16_EMULATED, has_native_bf16, training_device
 from common.algorithm.report import ClientReport
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
@@ -39,6 +39,8 @@ def run_batched_federation(config: ExperimentConfig, run_dir: Path, partition: P
             progress(server.finish(server.completed_rounds))
         return
     device = training_device(config.device)
+    if config.precision == "bf16" and not has_native_bf16(device):
+        progress(BF16_EMULATED)
     names = [client_name(index) for index in range(config.num_clients)]
     datasets = {name: load_npz(client_dataset_path(partition, index)) for index, name in enumerate(names)}
     state_dir = run_dir / "client-state" / server.run_key

@@ -1,0 +1,57 @@
+"""One FEDORA client round on this host: dataset, learner, saved state, K local steps, report."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from common.algorithm.device import training_device
+from common.algorithm.learner import LocalLearner, ModelSpec
+from common.algorithm.report import ClientReport
+from common.data.transitions import check_matches_model, load_npz
+from common.runs.config import from_json, local_steps, objective
+from common.seeds import client_seed
+from fedora_client.task import FitResult, FitTask
+
+
+class Clock:
+    """Wall time of the steps of one fit, for the client's one log line about where its round went."""
+
+    def __init__(self, steps: list[tuple[str, float]] | None = None) -> None:
+        self.last = time.time()
+        self.steps = steps if steps is not None else []
+
+    def mark(self, step: str) -> None:
+        now = time.time()
+        self.steps.append((step, now - self.last))
+        self.last = now
+
+
+def run_fit(task: FitTask) -> FitResult:
+    clock = Clock()
+    experiment = from_json(str(task.config["experiment"]))
+    dataset = load_npz(task.dataset_path)
+    check_matches_model(dataset, int(task.config["obs-dim"]), int(task.config["action-dim"]), task.dataset_path)
+    clock.mark("dataset")
+    torch.set_num_threads(task.torch_threads)
+    spec = ModelSpec(dataset.obs_dim, dataset.action_dim, float(task.config["max-action"]),
+                     tuple(experiment.hidden_sizes))
+    expected = (spec.actor_fingerprint(), spec.critic_fingerprint())
+    if (task.config["actor-fingerprint"], task.config["critic-fingerprint"]) != expected:
+        raise ValueError(f"{task.name}: server model layout {task.config['actor-fingerprint']}, "
+                         f"{task.config['critic-fingerprint']} does not match this client's {expected}")
+    learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
+                           training_device(task.device), client_seed(experiment.seed, task.name))
+    clock.mark("learner built")
+    if task.saved_state is not None:
+        learner.load_state_bytes(task.saved_state)
+        clock.mark("state restored")
+    federated_critic = task.parameters[1] if experiment.federate_critic else None
+    steps = local_steps(experiment, len(dataset))
+    update = learner.run_round(task.parameters[0], federated_critic, steps)
+    clock.mark(f"round of {steps} local steps")
+    state = learner.state_bytes()
+    clock.mark("state serialized")
+    report = ClientReport(task.name, len(dataset), update, *expected)
+    return FitResult(report.to_wire(), state, clock.steps)
