@@ -13,6 +13,7 @@ import sys
 import tempfile
 import time
 from logging import WARNING
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Client, Connection
 from pathlib import Path
 
@@ -45,9 +46,9 @@ def fit_in_worker(task: FitTask, supernode_pid: int | None = None) -> tuple[FitR
             reached = "client worker reached"
             connected = connect(socket, key_file)
             if connected is None:
-                start_worker(socket, key_file, files["pid"], files["log"])
+                worker = start_worker(socket, key_file, files["pid"], files["log"])
                 reached = "client worker started"
-                connected = wait_for(socket, key_file)
+                connected = wait_for(socket, key_file, worker)
         if connected is None:
             return None
         connection, pid = connected
@@ -55,7 +56,7 @@ def fit_in_worker(task: FitTask, supernode_pid: int | None = None) -> tuple[FitR
         with connection:
             connection.send(task)
             reply = connection.recv()
-    except (OSError, EOFError) as error:  # the worker died, or its socket went: fit here instead
+    except (OSError, EOFError, AuthenticationError) as error:  # the worker died or left: fit here instead
         log(WARNING, "%s: client worker unreachable (%s); fitting in this process", task.name, error)
         return None
     if reply[0] == "error":
@@ -100,23 +101,26 @@ def connect(socket: Path, key_file: Path) -> tuple[Connection, int] | None:
     return connection, int(connection.recv())
 
 
-def start_worker(socket: Path, key_file: Path, supernode_pid: int, log_file: Path) -> None:
+def start_worker(socket: Path, key_file: Path, supernode_pid: int, log_file: Path) -> subprocess.Popen:
     if not key_file.is_file():
         descriptor = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(descriptor, "wb") as stream:
             stream.write(secrets.token_bytes(32))
     environment = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(CODE_DIR)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    socket.unlink(missing_ok=True)  # under the lock, with no worker answering: whatever is there is stale
     with open(log_file, "ab") as output:
-        subprocess.Popen([sys.executable, "-m", "fedora_client.worker", "--socket", str(socket),
-                          "--key-file", str(key_file), "--watch-pid", str(supernode_pid)],
-                         stdin=subprocess.DEVNULL, stdout=output, stderr=output, env=environment,
-                         start_new_session=True)  # outlives this process; ends with the SuperNode's
+        return subprocess.Popen([sys.executable, "-m", "fedora_client.worker", "--socket", str(socket),
+                                 "--key-file", str(key_file), "--watch-pid", str(supernode_pid)],
+                                stdin=subprocess.DEVNULL, stdout=output, stderr=output, env=environment,
+                                start_new_session=True)  # outlives this process; ends with the SuperNode's
 
 
-def wait_for(socket: Path, key_file: Path) -> tuple[Connection, int] | None:
+def wait_for(socket: Path, key_file: Path, worker: subprocess.Popen) -> tuple[Connection, int] | None:
+    """The new worker's connection once it listens; None if it exited first (its log says why) or took
+    longer than ``START_TIMEOUT_S``."""
     deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and worker.poll() is None:
         connected = connect(socket, key_file)
         if connected is not None:
             return connected

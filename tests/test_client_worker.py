@@ -109,3 +109,10 @@ def test_the_clientapp_imports_no_torch():
     probe = "import sys, fedora_client.app; print(sorted(m for m in ('torch', 'common.runs.config') if m in sys.modules))"
     assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                           cwd=Path(__file__).resolve().parent.parent).stdout.strip() == "[]"
+
+
+def test_a_worker_that_cannot_start_leaves_the_fit_to_this_process(tmp_path, supernode, monkeypatch):
+    monkeypatch.setattr(sys, "executable", "/bin/false")  # the worker's interpreter exits at once
+    started = time.monotonic()
+    assert fit_in_worker(fit_task(tmp_path), supernode.pid) is None
+    assert time.monotonic() - started < 10  # noticed when it exited, not after the start timeout
