@@ -18,9 +18,9 @@ from fedora_client.task import FitResult, FitTask
 class Clock:
     """Wall time of the steps of one fit, for the client's one log line about where its round went."""
 
-    def __init__(self, steps: list[tuple[str, float]] | None = None) -> None:
+    def __init__(self) -> None:
         self.last = time.time()
-        self.steps = steps if steps is not None else []
+        self.steps: list[tuple[str, float]] = []
 
     def mark(self, step: str) -> None:
         now = time.time()
