@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import platform
 
 import numpy as np
 import pytest
@@ -90,6 +91,7 @@ def test_bench_json_is_the_last_line_and_names_the_machine(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     result = json.loads(lines[-1])
     assert {"client_steps_per_s", "clients", "precision", "device", "threads", "engine", "processor",
-            "native_bf16"} <= set(result)
+            "native_bf16", "freed_memory_retained"} <= set(result)
+    assert result["freed_memory_retained"] is (platform.libc_ver()[0] == "glibc")
     assert result["clients"] == 2 and result["engine"] == "batched" and result["threads"] == 1
     assert result["client_steps_per_s"] > 0 and result["processor"] in lines[0]

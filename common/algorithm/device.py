@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 from pathlib import Path
 
 import torch
@@ -9,6 +10,12 @@ import torch
 
 BF16_EMULATED = ("warning: precision bf16 on a device without native bfloat16 (a CPU without AVX512-BF16 or AMX): "
                  "its matmuls run emulated, many times slower than fp32")
+
+
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD = 32 << 20  # glibc's own ceiling for its dynamic threshold on 64-bit
+_TRIM_THRESHOLD = 1 << 30
 
 
 class DeviceError(ValueError):
@@ -40,3 +47,20 @@ def processor_name(device: torch.device) -> str:
     lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
     model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown CPU")
     return f"{model} ({torch.backends.cpu.get_cpu_capability()})"
+
+
+def retain_freed_memory() -> bool:
+    """Have glibc's malloc keep freed blocks of up to 32 MB for reuse instead of unmapping them.
+
+    The batched learner's activations and gradients are [2C, 256, 256] float32 tensors (5 MB at C = 10), freed
+    and allocated again every step. By default glibc serves them with fresh mmaps or trims them off its heap,
+    so every step page-faults them in again: measured on an AMD EPYC, 10 clients, 3.1-3.6 M minor faults and
+    10-11 s of system time per 450 steps, against 0.35 M and 1.1 s with this, and 125-140 against 167-171
+    client steps/s. The single learner's smaller tensors gain little (114 -> 117 steps/s). Returns whether
+    the C library took both settings (False off glibc); idempotent.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except AttributeError:  # not glibc
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import has_native_bf16, processor_name
+from common.algorithm.device import has_native_bf16, processor_name, retain_freed_memory
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -37,6 +37,7 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     machine today); ``batched``: one BatchedLearner for all of them."""
     if threads is not None:
         torch.set_num_threads(threads)
+    freed_memory_retained = retain_freed_memory()
     if engine not in ENGINES:
         raise ValueError(f"engine {engine!r}; expected one of {', '.join(ENGINES)}")
     if engine == "single" and precision != "fp32":
@@ -68,7 +69,8 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     return {"client_steps_per_s": clients * steps / elapsed, "steps_per_second": steps / elapsed,
             "clients": clients, "engine": engine, "precision": precision, "device": device,
             "threads": torch.get_num_threads(), "processor": processor_name(target),
-            "native_bf16": has_native_bf16(target), "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
+            "native_bf16": has_native_bf16(target),
+            "freed_memory_retained": freed_memory_retained, "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
             "dataset_size": dataset_size, "obs_dim": obs_dim, "action_dim": action_dim}
 
 
