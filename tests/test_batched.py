@@ -21,12 +21,15 @@ SEEDS = (11, 22, 33)
 TOLERANCE = 1e-5
 
 
-def learners(algorithm: str, precision: str = "fp32"):
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]
+
+
+def learners(algorithm: str, precision: str = "fp32", device: str = "cpu"):
     config = resolve(ExperimentConfig(algorithm=algorithm, batch_size=64, decay_rate=0.9))
     datasets = [synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)]
-    singles = [LocalLearner(SPEC, objective(config), d, 3e-4, 3e-4, torch.device("cpu"), seed)
+    singles = [LocalLearner(SPEC, objective(config), d, 3e-4, 3e-4, torch.device(device), seed)
                for d, seed in zip(datasets, SEEDS)]
-    batched = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), SEEDS,
+    batched = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device(device), SEEDS,
                              precision=precision)
     return config, singles, batched
 
@@ -35,10 +38,11 @@ def steps_for(config: ExperimentConfig) -> list[int]:
     return [max(1, size // config.batch_size) * 3 + client for client, size in enumerate(SIZES)]  # odd and even K
 
 
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("algorithm", ["fedora", "fed-a", "fed-ac-prox", "hdafl"])
-def test_three_batched_clients_end_each_round_as_three_single_learners(algorithm):
+def test_three_batched_clients_end_each_round_as_three_single_learners(algorithm, device):
     torch.manual_seed(0)
-    config, singles, batched = learners(algorithm)
+    config, singles, batched = learners(algorithm, device=device)
     actor, critic = initial_vectors(SPEC, seed=5)
     for _ in range(3):
         federated_critic = critic if config.federate_critic else None

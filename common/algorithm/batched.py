@@ -114,9 +114,10 @@ class BatchedLearner:
         states = list(states) if states is not None else [None] * self.count
         # A client without saved state starts as its LocalLearner would (same seed, same initial networks).
         states = [state if state is not None else
-                  LocalLearner(spec, objective, dataset, actor_lr, critic_lr, torch.device("cpu"), seed).state_dict()
+                  LocalLearner(spec, objective, dataset, actor_lr, critic_lr, device, seed).state_dict()
                   for state, dataset, seed in zip(states, datasets, seeds)]
-        self.sizes = torch.tensor([len(d) for d in datasets], device=device)
+        self.dataset_sizes = [len(d) for d in datasets]
+        self.sizes = torch.tensor(self.dataset_sizes, device=device)
         self.mean_rewards = [float(np.mean(d.rewards, dtype=np.float64)) for d in datasets]
         self.rows, self.split = _stack_rows(datasets, device)
         self.observations = self.rows[:, :, : spec.obs_dim]
@@ -230,47 +231,59 @@ class BatchedLearner:
         critic_totals = torch.zeros(self.count, device=self.device)
         actor_totals = torch.zeros(2, self.count, device=self.device)  # actor loss, bc loss
         actor_updates = torch.zeros(self.count, device=self.device)
-        steps_tensor = torch.tensor(steps, device=self.device)
+        # Which clients step and which update their actor at each step is known before the round: decided here on
+        # the host, so the loop never waits on the device (on CUDA every such read is a synchronization).
+        active_schedule, update_schedule = self.schedule(steps)
+        active_masks = torch.tensor(active_schedule, dtype=torch.bool, device=self.device).view(-1, self.count)
+        update_masks = torch.tensor(update_schedule, dtype=torch.bool, device=self.device).view(-1, self.count)
         clients = torch.arange(self.count, device=self.device)
-        for step in range(max(steps, default=0)):
-            active = step < steps_tensor
+        for step, (active, update) in enumerate(zip(active_schedule, update_schedule)):
             indices = self.sample_indices(active)
             rows = self.rows[clients[:, None], indices]
             s, a, r, s2, done = torch.split(rows, self.split, dim=2)
-            critic_loss = self.critic_step(s, a, r.squeeze(2), s2, done.squeeze(2), active)
-            critic_totals += torch.where(active, critic_loss, 0.0)
-            for client in range(self.count):
-                self.total_steps[client] += int(active[client])
-            update = active & torch.tensor([t % objective.policy_delay == 0 for t in self.total_steps],
-                                           device=self.device)
-            if bool(update.any()):
+            active_mask = active_masks[step]
+            critic_loss = self.critic_step(s, a, r.squeeze(2), s2, done.squeeze(2), active, active_mask)
+            critic_totals += torch.where(active_mask, critic_loss, 0.0)
+            if any(update):
+                update_mask = update_masks[step]
                 actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
-                                                      _rows(previous_actions, indices), update)
-                actor_totals += torch.where(update, torch.stack([actor_loss, bc_loss]), 0.0)
-                actor_updates += update
-                self.soft_update_targets(update)
-        critic_loss = critic_totals / steps_tensor.clamp(min=1)
+                                                      _rows(previous_actions, indices), all(update), update_mask)
+                actor_totals += torch.where(update_mask, torch.stack([actor_loss, bc_loss]), 0.0)
+                actor_updates += update_mask
+                self.soft_update_targets(update_mask)
+        for client, count in enumerate(steps):
+            self.total_steps[client] += count
+        critic_loss = critic_totals / torch.tensor(steps, device=self.device).clamp(min=1)
         actor_loss, bc_loss = actor_totals / actor_updates.clamp(min=1)
         return {"critic_loss": critic_loss.tolist(), "actor_loss": actor_loss.tolist(), "bc_loss": bc_loss.tolist()}
 
-    def sample_indices(self, active: torch.Tensor) -> torch.Tensor:
+    def schedule(self, steps: list[int]) -> tuple[list[list[bool]], list[list[bool]]]:
+        """Per step, which clients take it (client c the first K_c) and which of those update their actor
+        (TD3's delay counts each client's own total steps, across rounds)."""
+        delay = self.objective.policy_delay
+        active = [[step < count for count in steps] for step in range(max(steps, default=0))]
+        update = [[on and (done + step + 1) % delay == 0 for on, done in zip(row, self.total_steps)]
+                  for step, row in enumerate(active)]
+        return active, update
+
+    def sample_indices(self, active: list[bool]) -> torch.Tensor:
         """Each active client's batch from its own generator, as its single learner draws it; [C, B]."""
         batch = self.objective.batch_size
         rows = []
         for client, generator in enumerate(self.generators):
-            if bool(active[client]):
-                rows.append(torch.randint(int(self.sizes[client]), (batch,), generator=generator, device=self.device))
+            if active[client]:
+                rows.append(torch.randint(self.dataset_sizes[client], (batch,), generator=generator, device=self.device))
             else:
                 rows.append(torch.zeros(batch, dtype=torch.long, device=self.device))
         return torch.stack(rows)
 
-    def target_noise(self, active: torch.Tensor) -> torch.Tensor:
+    def target_noise(self, active: list[bool]) -> torch.Tensor:
         shape = (self.objective.batch_size, self.spec.action_dim)
-        return torch.stack([torch.randn(shape, generator=generator, device=self.device) if bool(active[client])
+        return torch.stack([torch.randn(shape, generator=generator, device=self.device) if active[client]
                             else torch.zeros(shape, device=self.device)
                             for client, generator in enumerate(self.generators)])
 
-    def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+    def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: list[bool]) -> torch.Tensor:
         """r + gamma (1 - d) Q~(s', a~), Q~ = max(min target twin, min federated twin) when optimistic."""
         objective, max_action = self.objective, self.spec.max_action
         noise = self.target_noise(active)
@@ -284,18 +297,19 @@ class BatchedLearner:
         return r + objective.discount * (1.0 - done) * next_value
 
     def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor,
-                    active: torch.Tensor) -> torch.Tensor:
+                    active: list[bool], active_mask: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             target = self.critic_target(r, s2, done, active)
         with self.autocast():
             q = self.twin(self.critic, s, a).float()  # [C, 2, B]
         losses = ((q - target[:, None, :]) ** 2).mean(dim=2).sum(dim=1)  # per client: mse(Q1, y) + mse(Q2, y)
         losses.sum().backward()  # clients' parameters are disjoint: each gets its own loss's gradient
-        self.critic_optimizer.step(None if bool(active.all()) else active.repeat_interleave(2))
+        self.critic_optimizer.step(None if all(active) else active_mask.repeat_interleave(2))
         return losses.detach()
 
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None, update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                   previous_actions: torch.Tensor | None, everyone: bool,
+                   update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """decay_c (-lambda_c Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
         + alpha_prev ||pi(s) - pi_prev(s)||^2 for each client c; no gradient reaches the critic."""
         objective = self.objective
@@ -312,7 +326,7 @@ class BatchedLearner:
             previous = ((actions - previous_actions) ** 2).mean(dim=(1, 2))
             losses = losses + objective.previous_proximal * torch.where(self.has_previous_actor, previous, 0.0)
         torch.where(update, losses, 0.0).sum().backward()
-        self.actor_optimizer.step(None if bool(update.all()) else update)
+        self.actor_optimizer.step(None if everyone else update)
         return losses.detach(), bc.detach()
 
     @torch.no_grad()
