@@ -236,6 +236,7 @@ class BatchedLearner:
         active_schedule, update_schedule = self.schedule(steps)
         active_masks = torch.tensor(active_schedule, dtype=torch.bool, device=self.device).view(-1, self.count)
         update_masks = torch.tensor(update_schedule, dtype=torch.bool, device=self.device).view(-1, self.count)
+        decay = torch.tensor(self.decay, dtype=torch.float32, device=self.device)  # each client's, fixed for the round
         clients = torch.arange(self.count, device=self.device)
         for step, (active, update) in enumerate(zip(active_schedule, update_schedule)):
             indices = self.sample_indices(active)
@@ -247,7 +248,7 @@ class BatchedLearner:
             if any(update):
                 update_mask = update_masks[step]
                 actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
-                                                      _rows(previous_actions, indices), all(update), update_mask)
+                                                      _rows(previous_actions, indices), decay, all(update), update_mask)
                 actor_totals += torch.where(update_mask, torch.stack([actor_loss, bc_loss]), 0.0)
                 actor_updates += update_mask
                 self.soft_update_targets(update_mask)
@@ -308,7 +309,7 @@ class BatchedLearner:
         return losses.detach()
 
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None, everyone: bool,
+                   previous_actions: torch.Tensor | None, decay: torch.Tensor, everyone: bool,
                    update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """decay_c (-lambda_c Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
         + alpha_prev ||pi(s) - pi_prev(s)||^2 for each client c; no gradient reaches the critic."""
@@ -318,7 +319,6 @@ class BatchedLearner:
             q = self.q1(self.critic, s, actions, detach=True).float()
         lam = objective.td3bc_alpha / q.abs().mean(dim=1).detach()
         bc = ((actions - a) ** 2).mean(dim=(1, 2))
-        decay = torch.tensor(self.decay, dtype=torch.float32, device=self.device)
         losses = decay * (-lam * q.mean(dim=1) + bc)
         if objective.federated_proximal > 0 and federated_actions is not None:
             losses = losses + objective.federated_proximal * ((actions - federated_actions) ** 2).mean(dim=(1, 2))
