@@ -54,10 +54,9 @@ def retain_freed_memory() -> bool:
 
     The batched learner's activations and gradients are [2C, 256, 256] float32 tensors (5 MB at C = 10), freed
     and allocated again every step. By default glibc serves them with fresh mmaps or trims them off its heap,
-    so every step page-faults them in again: measured on an AMD EPYC, 10 clients, 3.1-3.6 M minor faults and
-    10-11 s of system time per 450 steps, against 0.35 M and 1.1 s with this, and 125-140 against 167-171
-    client steps/s. The single learner's smaller tensors gain little (114 -> 117 steps/s). Returns whether
-    the C library took both settings (False off glibc); idempotent.
+    so every step page-faults them in again (README, "Freed memory retained", has the measurements). Both
+    settings are needed: an explicit trim threshold alone turns off glibc's dynamic mmap threshold. Returns
+    whether the C library took both (False off glibc); idempotent.
     """
     try:
         mallopt = ctypes.CDLL(None).mallopt
