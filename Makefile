@@ -1,5 +1,7 @@
 # Two commands on a fresh clone: `make run` (the embedded default federation) and `make test`.
 # Both create .venv on first use. torch is pinned first: an open range would pull a multi-GB CUDA build.
+# --no-compile: byte-compiling every installed module up front doubled the install time here; Python
+# compiles what is imported, when it is imported.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
@@ -10,10 +12,10 @@ ARGS ?=
 
 $(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt fedora_tools/citylearn-requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet "$(TORCH)"
-	$(VENV)/bin/pip install --quiet -e ".[test]"
-	$(VENV)/bin/pip install --quiet --no-deps -r fedora_tools/d3rlpy-requirements.txt
-	$(VENV)/bin/pip install --quiet --no-deps -r fedora_tools/citylearn-requirements.txt
+	$(VENV)/bin/pip install --quiet --no-compile "$(TORCH)"
+	$(VENV)/bin/pip install --quiet --no-compile -e ".[test]"
+	$(VENV)/bin/pip install --quiet --no-compile --no-deps -r fedora_tools/d3rlpy-requirements.txt
+	$(VENV)/bin/pip install --quiet --no-compile --no-deps -r fedora_tools/citylearn-requirements.txt
 	touch $(STAMP)
 
 # CQL and IQL (algorithm=cql|iql) through d3rlpy, without its gymnasium pin; make test installs it too.
