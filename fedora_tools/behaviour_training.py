@@ -427,6 +427,7 @@ class _Bookkeeping:
 # ----------------------------------------------------------------------------- export to behaviours/
 
 MEDIUM_CANDIDATES = 3  # snapshots re-measured on fresh episodes when choosing medium
+MEDIUM_BAND = 1.5  # medium's candidates: training evaluations within this factor of its target, either way
 
 
 def _as_fedora_command(command: str | None) -> str | None:
@@ -465,17 +466,24 @@ def _measure(path: Path, env_id: str, episodes: int) -> np.ndarray:
     return evaluate_policy(actor_from_payload(payload), env_id, episodes, seed=EXPORT_EVAL_SEED)
 
 
-def select_medium(run_dir: Path, env_id: str, target: float, episodes: int) -> tuple[int, np.ndarray]:
-    """The snapshot whose return is closest in ratio to ``target``: of the :data:`MEDIUM_CANDIDATES` nearest by
-    their training evaluations, the nearest on fresh episodes (a training evaluation is 10 noisy episodes)."""
+def select_medium(run_dir: Path, env_id: str, target: float, episodes: int, before_step: int) -> tuple[int, np.ndarray]:
+    """D4RL's medium is its training run stopped early at about ``target``. A run can pass that level early in a
+    local optimum it later leaves (TQC's Hopper at 50k steps stood still for all 1000 steps: return 1041 +- 1,
+    0.3 m travelled; from 140k on it hopped, falling after 300-500 steps), so medium is taken from the latest
+    stretch of training at that level: of the snapshots before ``before_step`` (the expert's) whose training
+    evaluations lie within :data:`MEDIUM_BAND` of ``target``, the last :data:`MEDIUM_CANDIDATES`, re-measured on
+    fresh episodes (a training evaluation is 10 noisy episodes), the nearest in ratio. With none in the band,
+    the :data:`MEDIUM_CANDIDATES` nearest by training evaluation."""
 
     def distance(value: float) -> float:
         return abs(float(np.log(max(value, 1.0) / target)))
 
     snapshots = _snapshots(run_dir)
-    evaluated = [e for e in read_evaluations(run_dir) if e["step"] in snapshots]
-    nearest = sorted(evaluated, key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES]
-    measured = [(e["step"], _measure(snapshots[e["step"]], env_id, episodes)) for e in nearest]
+    evaluated = [e for e in read_evaluations(run_dir) if e["step"] in snapshots and e["step"] < before_step]
+    in_band = [e for e in evaluated if distance(e["return_mean"]) <= np.log(MEDIUM_BAND)]
+    candidates = (sorted(in_band, key=lambda e: e["step"])[-MEDIUM_CANDIDATES:] if in_band
+                  else sorted(evaluated, key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES])
+    measured = [(e["step"], _measure(snapshots[e["step"]], env_id, episodes)) for e in candidates]
     return min(measured, key=lambda m: distance(m[1].mean()))
 
 
@@ -491,8 +499,9 @@ def export_behaviours(
     """Write ``out_dir/<env>/<level>.pt`` + ``.json`` for the levels the run has reached, each return measured
     on ``eval_episodes`` fresh episodes: ``random`` (uniform actions, ``random_episodes`` episodes: the
     normalized-score floor) always; ``expert`` (the best-evaluated actor) only if it meets
-    :data:`EXPERT_RETURN_TARGETS`; ``medium``, the snapshot nearest ``medium_fraction`` x the expert's measured
-    return (without an expert: x the target); ``medium-replay``, the snapshots before medium (copied to
+    :data:`EXPERT_RETURN_TARGETS`; ``medium``, a snapshot near ``medium_fraction`` x the expert's measured
+    return (without an expert: x the target) from the latest training at that level (:func:`select_medium`);
+    ``medium-replay``, the snapshots before medium (copied to
     ``medium-replay/``) and ``medium-replay.json``, which :func:`common.tasks.mujoco.replay.rollout_snapshots`
     rolls out into the level's data."""
     run_dir, target_dir = Path(run_dir), Path(out_dir) / env_id
@@ -519,10 +528,10 @@ def export_behaviours(
         medium_target = config.medium_fraction * float(expert_returns.mean())
     else:
         medium_target = config.medium_fraction * target
-    medium_step, medium_returns = select_medium(run_dir, env_id, medium_target, eval_episodes)
+    medium_step, medium_returns = select_medium(run_dir, env_id, medium_target, eval_episodes, best_step)
     selection = (
-        f"of the {MEDIUM_CANDIDATES} actor snapshots whose training evaluations were closest in ratio to "
-        f"{medium_target:.0f} ({config.medium_fraction:.3f} x the "
+        f"of the last {MEDIUM_CANDIDATES} actor snapshots before step {best_step} whose training evaluations were "
+        f"within {MEDIUM_BAND}x of {medium_target:.0f} ({config.medium_fraction:.3f} x the "
         f"{'expert' if expert_returns.mean() >= target else 'expert target'}), the closest on fresh episodes"
     )
     write_level("medium", _snapshots(run_dir)[medium_step], medium_step, medium_returns, {"selection": selection})

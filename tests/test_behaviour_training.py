@@ -16,7 +16,7 @@ from common.tasks.mujoco.levels import collect_episodes
 from common.tasks.mujoco.policies import ACTOR_FORMAT, build_actor_mlp, load_behaviour_policy
 from common.tasks.mujoco.replay import rollout_snapshots, snapshot_schedule
 from fedora_tools import behaviour_training
-from fedora_tools.behaviour_training import export_behaviours, read_evaluations
+from fedora_tools.behaviour_training import export_behaviours, read_evaluations, select_medium
 
 OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5's
 
@@ -87,7 +87,7 @@ def test_export_writes_levels_and_a_medium_replay_that_builds(tmp_path, monkeypa
     run_dir, out = tmp_path / "run", tmp_path / "behaviours"
     write_run(run_dir, {100: 5.0, 200: 40.0, 300: 400.0, 400: 50.0}, best=400)
     monkeypatch.setitem(behaviour_training.EXPERT_RETURN_TARGETS, "Hopper-v5", -1e9)  # any actor is "expert"
-    monkeypatch.setattr(behaviour_training, "MEDIUM_CANDIDATES", 1)  # medium: nearest by training evaluation
+    monkeypatch.setattr(behaviour_training, "MEDIUM_CANDIDATES", 1)  # one medium candidate re-measured
     measured = iter([np.full(2, 120.0), np.full(2, 40.0)])  # expert, then the one medium candidate
     monkeypatch.setattr(behaviour_training, "_measure", lambda path, env_id, episodes: next(measured))
     written = {p.relative_to(out / "Hopper-v5").as_posix()
@@ -103,6 +103,19 @@ def test_export_writes_levels_and_a_medium_replay_that_builds(tmp_path, monkeypa
     episodes = collect_episodes("Hopper-v5", "medium-replay", 0, behaviours_dir=out, progress=False)
     assert sum(len(e["rewards"]) for e in episodes) == 200
     assert load_behaviour_policy("Hopper-v5", "expert", out)(np.zeros((2, OBS_DIM))).shape == (2, ACT_DIM)
+
+
+def test_medium_comes_from_the_latest_training_at_its_level(tmp_path, monkeypatch):
+    # An early local optimum at the medium level (100), a dip, the latest stretch at that level (400-600), the
+    # expert (700) and a collapse after it (800).
+    returns = {100: 100.0, 200: 20.0, 300: 30.0, 400: 90.0, 500: 130.0, 600: 105.0, 700: 300.0, 800: 100.0}
+    write_run(tmp_path, returns, best=700)
+    monkeypatch.setattr(behaviour_training, "_measure",
+                        lambda path, env_id, episodes: np.full(episodes, returns[int(path.stem[4:])]))
+    step, measured = select_medium(tmp_path, "Hopper-v5", 100.0, episodes=2, before_step=700)
+    assert (step, measured.mean()) == (600, 105.0)  # of 400, 500, 600 (the last three in the band), the nearest
+    step, _ = select_medium(tmp_path, "Hopper-v5", 1000.0, episodes=2, before_step=700)
+    assert step == 500  # none in the band: the nearest by training evaluation before the expert (not 700's 300)
 
 
 def test_medium_replay_manifest_must_match_its_snapshots(tmp_path):

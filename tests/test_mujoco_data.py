@@ -329,9 +329,12 @@ def test_committed_random_manifests_exist():
 def test_committed_hopper_policies_meet_their_levels():
     expert = json.loads((BEHAVIOURS_DIR / "Hopper-v5/expert.json").read_text())
     medium = json.loads((BEHAVIOURS_DIR / "Hopper-v5/medium.json").read_text())
-    assert expert["eval_episodes"] >= 10 and expert["return_mean"] >= 3000
+    replay = json.loads((BEHAVIOURS_DIR / "Hopper-v5/medium-replay.json").read_text())
+    assert expert["eval_episodes"] >= 20 and expert["return_mean"] >= 3200  # D4RL's level (its reference: 3234)
     assert 0.25 <= medium["return_mean"] / expert["return_mean"] <= 0.45  # "about one third"
     assert medium["env_steps"] < expert["env_steps"] and medium["command"] == expert["command"]
+    assert replay["env_steps"] == medium["env_steps"] and replay["command"] == medium["command"]
+    assert all((BEHAVIOURS_DIR / "Hopper-v5/medium-replay" / name).is_file() for name in replay["snapshots"])
 
 
 def test_action_noise_defaults_per_level():

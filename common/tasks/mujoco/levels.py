@@ -55,12 +55,14 @@ DATASET_NAMESPACE = "fedora"  # our built datasets: fedora/<family>/<level>-v0, 
 # Where `fedora data train-behaviour` keeps its runs (relative to the working directory unless set).
 BEHAVIOUR_RUNS_DIR = Path(os.environ.get("FEDORA_BEHAVIOUR_RUNS", ".behaviour-runs"))
 
-# Gaussian action-noise std per level when none is given, chosen on Hopper-v5 (28k-transition builds). The TD3
-# expert is fragile under noise (dataset return 3085 noise-free, 3078 at 0.03, 2944 at 0.05, 2762 at 0.1), yet
-# noise-free data teach an offline learner nothing about recovering: centralized TD3-BC, 100k steps on 50k expert
-# transitions, ended at 34.8 normalized on noise-free data (evaluations swinging 31-93) and at 100.1 on 0.03 data.
-# The medium policy falls at varied times by itself and noise 0.1 *raises* its return (1158 noise-free, 1154 at
-# 0.05, 1325 at 0.1: 0.43 of the expert's), so it gets 0.05 and stays near a third of the expert (0.37).
+# Gaussian action-noise std per level when none is given, chosen on Hopper-v5 (28k-transition builds) with the
+# earlier stable-baselines3 TD3 policies. That expert was fragile under noise (dataset return 3085 noise-free, 3078
+# at 0.03, 2944 at 0.05, 2762 at 0.1), yet noise-free data teach an offline learner nothing about recovering:
+# centralized TD3-BC, 100k steps on 50k expert transitions, ended at 34.8 normalized on noise-free data
+# (evaluations swinging 31-93) and at 100.1 on 0.03 data. That medium policy fell at varied times by itself and
+# noise 0.1 *raised* its return (1158 noise-free, 1154 at 0.05, 1325 at 0.1), so it got 0.05. The TQC policies
+# committed since (10k-transition builds): expert 3240 noise-free, 3256 at 0.03, 3259 at 0.05, 2554 at 0.1;
+# medium 1207, 1192 at 0.05, 1184 at 0.1 (0.37 of the expert's at 0.05).
 DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
 # Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
 COLLECTION_VERSION = 1
