@@ -427,7 +427,8 @@ class _Bookkeeping:
 # ----------------------------------------------------------------------------- export to behaviours/
 
 MEDIUM_CANDIDATES = 3  # snapshots re-measured on fresh episodes when choosing medium
-MEDIUM_BAND = 1.5  # medium's candidates: training evaluations within this factor of its target, either way
+# An evaluation below this fraction of medium's target after the run first reached it: it had not settled there.
+MEDIUM_DIP = 2.0 / 3.0
 
 
 def _as_fedora_command(command: str | None) -> str | None:
@@ -467,23 +468,24 @@ def _measure(path: Path, env_id: str, episodes: int) -> np.ndarray:
 
 
 def select_medium(run_dir: Path, env_id: str, target: float, episodes: int, before_step: int) -> tuple[int, np.ndarray]:
-    """D4RL's medium is its training run stopped early at about ``target``. A run can pass that level early in a
-    local optimum it later leaves (TQC's Hopper at 50k steps stood still for all 1000 steps: return 1041 +- 1,
-    0.3 m travelled; from 140k on it hopped, falling after 300-500 steps), so medium is taken from the latest
-    stretch of training at that level: of the snapshots before ``before_step`` (the expert's) whose training
-    evaluations lie within :data:`MEDIUM_BAND` of ``target``, the last :data:`MEDIUM_CANDIDATES`, re-measured on
-    fresh episodes (a training evaluation is 10 noisy episodes), the nearest in ratio. With none in the band,
-    the :data:`MEDIUM_CANDIDATES` nearest by training evaluation."""
+    """D4RL's medium is its training run stopped early at about ``target``, on its way to the expert. A run can
+    pass that level early in a local optimum it then leaves (TQC's Hopper at 50k steps stood still for all 1000
+    steps: return 1041 +- 1, 0.3 m travelled; it fell back to 345-555 and hopped from 140k on), so medium is taken
+    from the run's final ascent: the snapshots after its last training evaluation below :data:`MEDIUM_DIP` x
+    ``target`` and before ``before_step`` (the expert's). Of those, the :data:`MEDIUM_CANDIDATES` nearest in ratio
+    by training evaluation are re-measured on fresh episodes (a training evaluation is 10 noisy episodes) and the
+    nearest is chosen; with no snapshot in that span, of all snapshots before ``before_step``."""
 
     def distance(value: float) -> float:
         return abs(float(np.log(max(value, 1.0) / target)))
 
     snapshots = _snapshots(run_dir)
-    evaluated = [e for e in read_evaluations(run_dir) if e["step"] in snapshots and e["step"] < before_step]
-    in_band = [e for e in evaluated if distance(e["return_mean"]) <= np.log(MEDIUM_BAND)]
-    candidates = (sorted(in_band, key=lambda e: e["step"])[-MEDIUM_CANDIDATES:] if in_band
-                  else sorted(evaluated, key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES])
-    measured = [(e["step"], _measure(snapshots[e["step"]], env_id, episodes)) for e in candidates]
+    evaluations = [e for e in read_evaluations(run_dir) if e["step"] < before_step]
+    ascent = max((e["step"] for e in evaluations if e["return_mean"] < MEDIUM_DIP * target), default=-1)
+    pool = ([e for e in evaluations if e["step"] > ascent and e["step"] in snapshots]
+            or [e for e in evaluations if e["step"] in snapshots])
+    nearest = sorted(pool, key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES]
+    measured = [(e["step"], _measure(snapshots[e["step"]], env_id, episodes)) for e in nearest]
     return min(measured, key=lambda m: distance(m[1].mean()))
 
 
@@ -500,7 +502,7 @@ def export_behaviours(
     on ``eval_episodes`` fresh episodes: ``random`` (uniform actions, ``random_episodes`` episodes: the
     normalized-score floor) always; ``expert`` (the best-evaluated actor) only if it meets
     :data:`EXPERT_RETURN_TARGETS`; ``medium``, a snapshot near ``medium_fraction`` x the expert's measured
-    return (without an expert: x the target) from the latest training at that level (:func:`select_medium`);
+    return (without an expert: x the target) from the run's final ascent (:func:`select_medium`);
     ``medium-replay``, the snapshots before medium (copied to
     ``medium-replay/``) and ``medium-replay.json``, which :func:`common.tasks.mujoco.replay.rollout_snapshots`
     rolls out into the level's data."""
@@ -530,9 +532,10 @@ def export_behaviours(
         medium_target = config.medium_fraction * target
     medium_step, medium_returns = select_medium(run_dir, env_id, medium_target, eval_episodes, best_step)
     selection = (
-        f"of the last {MEDIUM_CANDIDATES} actor snapshots before step {best_step} whose training evaluations were "
-        f"within {MEDIUM_BAND}x of {medium_target:.0f} ({config.medium_fraction:.3f} x the "
-        f"{'expert' if expert_returns.mean() >= target else 'expert target'}), the closest on fresh episodes"
+        f"of the {MEDIUM_CANDIDATES} actor snapshots of the run's final ascent to step {best_step} whose training "
+        f"evaluations were closest in ratio to {medium_target:.0f} ({config.medium_fraction:.3f} x the "
+        f"{'expert' if expert_returns.mean() >= target else 'expert target'}), the closest on fresh episodes "
+        f"(select_medium)"
     )
     write_level("medium", _snapshots(run_dir)[medium_step], medium_step, medium_returns, {"selection": selection})
     written.extend(export_medium_replay(env_id, run_dir, target_dir, state, medium_step))

@@ -105,17 +105,22 @@ def test_export_writes_levels_and_a_medium_replay_that_builds(tmp_path, monkeypa
     assert load_behaviour_policy("Hopper-v5", "expert", out)(np.zeros((2, OBS_DIM))).shape == (2, ACT_DIM)
 
 
-def test_medium_comes_from_the_latest_training_at_its_level(tmp_path, monkeypatch):
-    # An early local optimum at the medium level (100), a dip, the latest stretch at that level (400-600), the
-    # expert (700) and a collapse after it (800).
+def test_medium_comes_from_the_runs_final_ascent(tmp_path, monkeypatch):
+    # An early local optimum at the medium level (100), a dip (200, 300), the final ascent (400-600), the expert
+    # (700) and a collapse after it (800).
     returns = {100: 100.0, 200: 20.0, 300: 30.0, 400: 90.0, 500: 130.0, 600: 105.0, 700: 300.0, 800: 100.0}
-    write_run(tmp_path, returns, best=700)
-    monkeypatch.setattr(behaviour_training, "_measure",
-                        lambda path, env_id, episodes: np.full(episodes, returns[int(path.stem[4:])]))
-    step, measured = select_medium(tmp_path, "Hopper-v5", 100.0, episodes=2, before_step=700)
-    assert (step, measured.mean()) == (600, 105.0)  # of 400, 500, 600 (the last three in the band), the nearest
-    step, _ = select_medium(tmp_path, "Hopper-v5", 1000.0, episodes=2, before_step=700)
-    assert step == 500  # none in the band: the nearest by training evaluation before the expert (not 700's 300)
+    write_run(tmp_path / "dip", returns, best=700)
+    # A run that learns steadily: its medium is the first near the target.
+    steady = {100: 20.0, 200: 60.0, 300: 90.0, 400: 120.0, 500: 200.0}
+    write_run(tmp_path / "steady", steady, best=500)
+    runs = {"dip": returns, "steady": steady}  # fresh episodes measure what training did: <run>/actors/step<N>.pt
+    monkeypatch.setattr(behaviour_training, "_measure", lambda path, env_id, episodes:
+                        np.full(episodes, runs[path.parent.parent.name][int(path.stem[4:])]))
+    step, measured = select_medium(tmp_path / "dip", "Hopper-v5", 100.0, episodes=2, before_step=700)
+    assert (step, measured.mean()) == (600, 105.0)  # not 100's 100.0: the run fell back below 2/3 of it after
+    assert select_medium(tmp_path / "steady", "Hopper-v5", 66.0, episodes=2, before_step=500)[0] == 200
+    # Every evaluation before the expert below the dip: the nearest of all snapshots before it.
+    assert select_medium(tmp_path / "dip", "Hopper-v5", 1000.0, episodes=2, before_step=700)[0] == 500
 
 
 def test_medium_replay_manifest_must_match_its_snapshots(tmp_path):

@@ -20,6 +20,7 @@ from common.runs.config import load_config
 from common.runs.datasets import ensure_partition
 from common.tasks import get_task
 from common.tasks.mujoco.levels import build_dataset, build_partition, level_provenance, partition_provenance
+from common.tasks.mujoco import policies
 from common.tasks.mujoco.policies import build_actor_mlp
 from fedora_server.cli import main as fedora_main
 
@@ -175,7 +176,7 @@ def test_cli_build_from_d4rl_files(tmp_path, capsys):
     assert "wide-expert.hdf5: obs dim 17, action dim 6, but Hopper-v5 has 11 and 3" in capsys.readouterr().err
 
 
-def test_behaviours_command_prints_committed_levels_against_both_references(capsys):
+def test_behaviours_command_prints_committed_levels_against_both_references(capsys, tmp_path, monkeypatch):
     assert fedora_main(["behaviours", "hopper"]) == 0
     lines = capsys.readouterr().out.splitlines()
     expert = next(line for line in lines if " expert:" in line)
@@ -184,8 +185,14 @@ def test_behaviours_command_prints_committed_levels_against_both_references(caps
     assert f"return {manifest['return_mean']:8.1f}" in expert and expert.endswith("100.0 v5")
     d4rl = (manifest["return_mean"] + 20.272305) / (3234.3 + 20.272305) * 100
     assert f"{d4rl:6.1f} D4RL" in expert
+    # A task with only its random level committed (as Walker2d had before its expert): said, not an error.
+    (tmp_path / "Walker2d-v5").mkdir()
+    (tmp_path / "Walker2d-v5/random.json").write_text(
+        (policies.BEHAVIOURS_DIR / "Walker2d-v5/random.json").read_text())
+    monkeypatch.setattr(policies, "BEHAVIOURS_DIR", tmp_path)
     assert fedora_main(["behaviours", "walker2d"]) == 0
-    assert "no v5 expert yet" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "no v5 expert yet" in out and "walker2d: not committed yet: medium, medium-replay, expert" in out
 
 
 def test_cli_build_from_a_minari_dataset_by_id_and_by_directory(tmp_path, minari_root):

@@ -61,8 +61,9 @@ BEHAVIOUR_RUNS_DIR = Path(os.environ.get("FEDORA_BEHAVIOUR_RUNS", ".behaviour-ru
 # centralized TD3-BC, 100k steps on 50k expert transitions, ended at 34.8 normalized on noise-free data
 # (evaluations swinging 31-93) and at 100.1 on 0.03 data. That medium policy fell at varied times by itself and
 # noise 0.1 *raised* its return (1158 noise-free, 1154 at 0.05, 1325 at 0.1), so it got 0.05. The TQC policies
-# committed since (10k-transition builds): expert 3240 noise-free, 3256 at 0.03, 3259 at 0.05, 2554 at 0.1;
-# medium 1207, 1192 at 0.05, 1184 at 0.1 (0.37 of the expert's at 0.05).
+# committed since, noise-free / 0.03 / 0.05 / 0.1 (10k-transition builds): Hopper expert 3240 / 3256 / 3259 / 2554,
+# medium 1055 / 1124 / 1123 / 1157 (0.34 of the expert's at 0.05); HalfCheetah expert 10218 / 10000 / 9843 / 9081,
+# medium 3392 / 3351 / 3240 / 3217.
 DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
 # Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
 COLLECTION_VERSION = 1
