@@ -6,4 +6,4 @@ set: {client_mix: {expert: 12, medium: 12, random: 14, medium-replay: 12}}
 grid:
   clients_per_round: [10, 25, 50]
   seed: [0, 1, 2, 3]
-note: Paper setting; not run here. Needs a medium-replay level for Hopper-v5 (issue 11).
+note: Paper setting; not run here (50 clients a round at the largest setting).
