@@ -63,7 +63,7 @@ BEHAVIOUR_RUNS_DIR = Path(os.environ.get("FEDORA_BEHAVIOUR_RUNS", ".behaviour-ru
 # noise 0.1 *raised* its return (1158 noise-free, 1154 at 0.05, 1325 at 0.1), so it got 0.05. The TQC policies
 # committed since, noise-free / 0.03 / 0.05 / 0.1 (10k-transition builds): Hopper expert 3240 / 3256 / 3259 / 2554,
 # medium 1055 / 1124 / 1123 / 1157 (0.34 of the expert's at 0.05); HalfCheetah expert 10218 / 10000 / 9843 / 9081,
-# medium 3392 / 3351 / 3240 / 3217.
+# medium 3392 / 3351 / 3240 / 3217; Walker2d expert 4520 / 4545 / 4512 / 4492, medium 2277 / 2126 / 1773 / 2292.
 DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
 # Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
 COLLECTION_VERSION = 1

@@ -8,5 +8,4 @@ grid:
   seed: [0, 1, 2, 3]
 note: >
   Paper setting. Not run here: a 20-client round costs about twice the measured 12.4-14.7 s of a 10-client
-  batched round (fp32, 2 cores), about 6 h per 750-round run. Needs the walker2d expert and medium
-  behaviour policies (issue 11).
+  batched round (fp32, 2 cores), about 6 h per 750-round run.
