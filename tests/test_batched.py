@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from common.algorithm.batched import BatchedLearner
+from common.algorithm.device import flush_denormals
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -89,13 +90,26 @@ def test_bf16_stays_close_and_keeps_float32_state():
         assert np.all(np.isfinite(mine.actor_vector)) and np.abs(mine.actor_vector - fp32.actor_vector).max() < 0.05
 
 
+def test_flushed_subnormals_compute_as_zero():
+    subnormal = torch.tensor([1e-39, 1.0])
+    assert subnormal[0] != 0  # stored as given
+    if not flush_denormals():
+        pytest.skip("this CPU or torch build cannot flush subnormals")
+    try:
+        assert (subnormal * 1.0).tolist() == [0.0, 1.0]
+    finally:
+        torch.set_flush_denormal(False)
+    assert (subnormal * 1.0)[0] != 0
+
+
 def test_bench_json_is_the_last_line_and_names_the_machine(capsys):
     assert fedora_main(["bench", "--clients", "2", "--engine", "batched", "--steps", "3", "--warmup", "2",
                         "--threads", "1", "--json"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     result = json.loads(lines[-1])
     assert {"client_steps_per_s", "clients", "precision", "device", "threads", "engine", "processor",
-            "native_bf16", "freed_memory_retained"} <= set(result)
+            "native_bf16", "freed_memory_retained", "denormals_flushed"} <= set(result)
     assert result["freed_memory_retained"] is (platform.libc_ver()[0] == "glibc")
+    assert isinstance(result["denormals_flushed"], bool)
     assert result["clients"] == 2 and result["engine"] == "batched" and result["threads"] == 1
     assert result["client_steps_per_s"] > 0 and result["processor"] in lines[0]

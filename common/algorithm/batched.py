@@ -67,37 +67,30 @@ class StackedMLP:
 
 
 class StackedAdam:
-    """Adam (torch's update, to rounding) over stacked parameters, with a step count per member."""
+    """Adam over stacked parameters with a step count per member: torch's fused kernel (the single learner's
+    :class:`FusedAdam`) over each member's views, so a member's update is its single learner's, and a member
+    left out of a step does not move."""
 
-    def __init__(self, parameters: list[torch.Tensor], lr: float, steps: torch.Tensor,
+    def __init__(self, parameters: list[torch.Tensor], lr: float, steps: list[torch.Tensor],
                  moments: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
-        self.parameters, self.lr, self.steps, self.moments = parameters, lr, steps, moments  # steps: [M] float
+        self.parameters, self.lr, self.steps, self.moments = parameters, lr, steps, moments  # steps: M 0-d float32
 
     @torch.no_grad()
-    def step(self, members: torch.Tensor | None) -> None:
-        """One update of the members where ``members`` is True (all when None)."""
-        beta1, beta2 = BETAS
-        steps = self.steps + (1.0 if members is None else members.to(self.steps.dtype))
-        # torch's Adam, p -= lr / c1 * m / (sqrt(v) / sqrt(c2) + eps), with c1, c2 per member (in float64)
-        step_size = (self.lr / (1 - beta1 ** steps)).to(torch.float32).view(-1, 1, 1)
-        correction2_sqrt = (1 - beta2 ** steps).sqrt().to(torch.float32).view(-1, 1, 1)
+    def step(self, members: Sequence[int] | None) -> None:
+        """One update of ``members`` (indices on the member axis; all when None)."""
+        chosen = range(len(self.steps)) if members is None else members
+        steps = [self.steps[m] for m in chosen]
+        torch._foreach_add_(steps, 1)
+        views: tuple[list[torch.Tensor], ...] = ([], [], [], [], [])
         for parameter, (first, second) in zip(self.parameters, self.moments):
-            gradient = parameter.grad
-            if members is None:  # in place: the moments and weights are read and written once each
-                first.lerp_(gradient, 1 - beta1)
-                second.mul_(beta2).addcmul_(gradient, gradient, value=1 - beta2)
-                denominator = second.sqrt().div_(correction2_sqrt).add_(EPSILON).div_(step_size)
-                parameter.addcdiv_(first, denominator, value=-1.0)
-            else:
-                chosen = members.view(-1, 1, 1)
-                new_first = first.lerp(gradient, 1 - beta1)
-                new_second = second * beta2 + (1 - beta2) * gradient * gradient
-                update = step_size * new_first / (new_second.sqrt() / correction2_sqrt + EPSILON)
-                first.copy_(torch.where(chosen, new_first, first))
-                second.copy_(torch.where(chosen, new_second, second))
-                parameter.sub_(torch.where(chosen, update, torch.zeros_like(update)))
+            gradient = parameter.grad.contiguous()  # the kernel reads raw memory, in the parameter's layout
+            for m, step in zip(chosen, steps):
+                for view, tensor in zip(views, (parameter[m], gradient[m], first[m], second[m], step)):
+                    view.append(tensor)
             parameter.grad = None
-        self.steps = steps
+        weights, gradients, firsts, seconds, counts = views
+        torch._fused_adam_(weights, gradients, firsts, seconds, [], counts, amsgrad=False, lr=self.lr,
+                           beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0, eps=EPSILON, maximize=False)
 
 
 class BatchedLearner:
@@ -248,7 +241,7 @@ class BatchedLearner:
             if any(update):
                 update_mask = update_masks[step]
                 actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
-                                                      _rows(previous_actions, indices), decay, all(update), update_mask)
+                                                      _rows(previous_actions, indices), decay, update, update_mask)
                 actor_totals += torch.where(update_mask, torch.stack([actor_loss, bc_loss]), 0.0)
                 actor_updates += update_mask
                 self.soft_update_targets(update_mask)
@@ -305,11 +298,11 @@ class BatchedLearner:
             q = self.twin(self.critic, s, a).float()  # [C, 2, B]
         losses = ((q - target[:, None, :]) ** 2).mean(dim=2).sum(dim=1)  # per client: mse(Q1, y) + mse(Q2, y)
         losses.sum().backward()  # clients' parameters are disjoint: each gets its own loss's gradient
-        self.critic_optimizer.step(None if all(active) else active_mask.repeat_interleave(2))
+        self.critic_optimizer.step(None if all(active) else _members(active, 2))
         return losses.detach()
 
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None, decay: torch.Tensor, everyone: bool,
+                   previous_actions: torch.Tensor | None, decay: torch.Tensor, chosen: list[bool],
                    update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """decay_c (-lambda_c Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
         + alpha_prev ||pi(s) - pi_prev(s)||^2 for each client c; no gradient reaches the critic."""
@@ -326,7 +319,7 @@ class BatchedLearner:
             previous = ((actions - previous_actions) ** 2).mean(dim=(1, 2))
             losses = losses + objective.previous_proximal * torch.where(self.has_previous_actor, previous, 0.0)
         torch.where(update, losses, 0.0).sum().backward()
-        self.actor_optimizer.step(None if everyone else update)
+        self.actor_optimizer.step(None if all(chosen) else _members(chosen, 1))
         return losses.detach(), bc.detach()
 
     @torch.no_grad()
@@ -366,6 +359,11 @@ class BatchedLearner:
 
 
 # --- conversions between LocalLearner's per-client modules and the stacked tensors ---
+
+def _members(clients: list[bool], rows: int) -> list[int]:
+    """The member-axis indices of the clients marked True, each client owning ``rows`` members."""
+    return [rows * client + row for client, on in enumerate(clients) if on for row in range(rows)]
+
 
 def _rows(table: torch.Tensor | None, indices: torch.Tensor) -> torch.Tensor | None:
     if table is None:
@@ -481,8 +479,9 @@ def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: 
                 seconds.append(second)
         moments.append((torch.cat(firsts).to(parameter.device).contiguous(),
                         torch.cat(seconds).to(parameter.device).contiguous()))
-    steps = torch.tensor([float(state["state"][0]["step"]) if 0 in state["state"] else 0.0 for state in states],
-                         dtype=torch.float64, device=parameters[0].device).repeat_interleave(rows)
+    device = parameters[0].device
+    steps = [torch.tensor(float(state["state"][0]["step"]) if 0 in state["state"] else 0.0, device=device)
+             for state in states for _ in range(rows)]
     return StackedAdam(parameters, lr, steps, moments)
 
 

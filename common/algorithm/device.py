@@ -63,3 +63,15 @@ def retain_freed_memory() -> bool:
     except AttributeError:  # not glibc
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
+
+
+def flush_denormals() -> bool:
+    """Have the CPU treat subnormal floats (below 1.2e-38 in float32) as zero; returns whether it took.
+
+    Long training drives some values there (the Adam moments of a dead ReLU unit decay geometrically towards
+    zero), and every arithmetic op on a subnormal takes a slow microcode path: a 10-client bf16 bench fell from
+    555 to 414 client steps/s over 16,000 steps without this, and stayed at 518-592 with it (README,
+    "Subnormals flushed"). Values that small are zero to every loss here; idempotent.
+    """
+    return bool(torch.set_flush_denormal(True))
+

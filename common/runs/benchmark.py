@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import has_native_bf16, processor_name, retain_freed_memory
+from common.algorithm.device import flush_denormals, has_native_bf16, processor_name, retain_freed_memory
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -38,6 +38,7 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     if threads is not None:
         torch.set_num_threads(threads)
     freed_memory_retained = retain_freed_memory()
+    denormals_flushed = flush_denormals()
     if engine not in ENGINES:
         raise ValueError(f"engine {engine!r}; expected one of {', '.join(ENGINES)}")
     if engine == "single" and precision != "fp32":
@@ -70,7 +71,8 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
             "clients": clients, "engine": engine, "precision": precision, "device": device,
             "threads": torch.get_num_threads(), "processor": processor_name(target),
             "native_bf16": has_native_bf16(target),
-            "freed_memory_retained": freed_memory_retained, "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
+            "freed_memory_retained": freed_memory_retained, "denormals_flushed": denormals_flushed,
+            "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
             "dataset_size": dataset_size, "obs_dim": obs_dim, "action_dim": action_dim}
 
 
