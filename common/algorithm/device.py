@@ -74,4 +74,3 @@ def flush_denormals() -> bool:
     "Subnormals flushed"). Values that small are zero to every loss here; idempotent.
     """
     return bool(torch.set_flush_denormal(True))
-
