@@ -6,7 +6,7 @@ import time
 
 import torch
 
-from common.algorithm.device import flush_denormals, training_device
+from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner, ModelSpec
 from common.algorithm.report import ClientReport
 from common.data.transitions import check_matches_model, load_npz
@@ -35,7 +35,6 @@ def run_fit(task: FitTask) -> FitResult:
     check_matches_model(dataset, int(task.config["obs-dim"]), int(task.config["action-dim"]), task.dataset_path)
     clock.mark("dataset")
     torch.set_num_threads(task.torch_threads)
-    flush_denormals()
     spec = ModelSpec(dataset.obs_dim, dataset.action_dim, float(task.config["max-action"]),
                      tuple(experiment.hidden_sizes))
     expected = (spec.actor_fingerprint(), spec.critic_fingerprint())

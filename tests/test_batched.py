@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import flush_denormals
+from common.algorithm.device import subnormals_flushed
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -90,16 +90,14 @@ def test_bf16_stays_close_and_keeps_float32_state():
         assert np.all(np.isfinite(mine.actor_vector)) and np.abs(mine.actor_vector - fp32.actor_vector).max() < 0.05
 
 
-def test_flushed_subnormals_compute_as_zero():
+def test_subnormals_compute_as_zero_while_training_and_as_ieee_after():
     subnormal = torch.tensor([1e-39, 1.0])
-    assert subnormal[0] != 0  # stored as given
-    if not flush_denormals():
-        pytest.skip("this CPU or torch build cannot flush subnormals")
-    try:
+    with subnormals_flushed() as took:
+        if not took:
+            pytest.skip("this CPU or torch build cannot flush subnormals")
         assert (subnormal * 1.0).tolist() == [0.0, 1.0]
-    finally:
-        torch.set_flush_denormal(False)
-    assert (subnormal * 1.0)[0] != 0
+        assert np.float32(1e-39) * np.float32(1.0) == 0  # numpy shares the CPU's mode: hence only while training
+    assert (subnormal * 1.0)[0] != 0 and np.float32(1e-39) * np.float32(1.0) != 0
 
 
 def test_bench_json_is_the_last_line_and_names_the_machine(capsys):

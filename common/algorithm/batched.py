@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from common.algorithm.adam import BETAS, EPSILON
+from common.algorithm.device import subnormals_flushed
 from common.algorithm.learner import LocalLearner, LocalObjective, ModelSpec
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
@@ -214,6 +215,7 @@ class BatchedLearner:
 
     # --- K local steps for every client ---
 
+    @subnormals_flushed()
     def train(self, steps: list[int]) -> dict[str, list[float]]:
         objective = self.objective
         with torch.no_grad(), self.autocast():  # pi_fed and pi_prev are fixed for the round: evaluate them once

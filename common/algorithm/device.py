@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -65,12 +67,19 @@ def retain_freed_memory() -> bool:
     return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
 
 
-def flush_denormals() -> bool:
-    """Have the CPU treat subnormal floats (below 1.2e-38 in float32) as zero; returns whether it took.
+@contextlib.contextmanager
+def subnormals_flushed() -> Iterator[bool]:
+    """Within it the CPU treats subnormal floats (below 1.2e-38 in float32) as zero; yields whether it took.
 
-    Long training drives some values there (the Adam moments of a dead ReLU unit decay geometrically towards
-    zero), and every arithmetic op on a subnormal takes a slow microcode path: a 10-client bf16 bench fell from
-    555 to 414 client steps/s over 16,000 steps without this, and stayed at 518-592 with it (README,
-    "Subnormals flushed"). Values that small are zero to every loss here; idempotent.
+    Long training drives some values there (the Adam moments of a ReLU unit that no longer fires decay
+    geometrically), and the CPU computes on subnormals through a slow path: ten bf16 clients fell from 555 to
+    414 client steps/s over 16,000 steps without this, and stayed at 518-592 with it (README, "Subnormals
+    flushed"). The learners train inside it; outside it the process keeps IEEE arithmetic, which the
+    server's aggregation needs (its weights may be subnormal, and numpy shares the CPU's mode). Also a decorator.
     """
-    return bool(torch.set_flush_denormal(True))
+    took = bool(torch.set_flush_denormal(True))
+    try:
+        yield took
+    finally:
+        if took:
+            torch.set_flush_denormal(False)  # the process default

@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from common.algorithm.adam import FusedAdam
+from common.algorithm.device import subnormals_flushed
 from common.algorithm.networks import Actor, TwinCritic
 from common.algorithm.packing import layout_fingerprint, pack, unpack_into
 from common.algorithm.report import LocalMetrics, LocalUpdate
@@ -180,6 +181,7 @@ class LocalLearner:
 
     # --- K local steps of TD3-BC with FEDORA's terms ---
 
+    @subnormals_flushed()
     def train(self, steps: int) -> dict[str, float]:
         with torch.no_grad():  # pi_fed and pi_prev are fixed for the round: evaluate them once on D_i
             states = self.data.observations

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.algorithm.device import flush_denormals, training_device
+from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner
 from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.partitions import client_dataset_path, client_name
@@ -35,7 +35,6 @@ from common.tasks.base import EpisodeStats
 def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Path,
                          progress: Callable[[str], None] = print) -> dict[str, Any]:
     torch.set_num_threads(config.torch_threads)
-    flush_denormals()
     task = get_task(config.task)
     spec = task.model_spec(config.hidden_sizes)
     datasets = [load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)]

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import flush_denormals, has_native_bf16, processor_name, retain_freed_memory
+from common.algorithm.device import has_native_bf16, processor_name, retain_freed_memory, subnormals_flushed
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve
@@ -38,7 +38,8 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     if threads is not None:
         torch.set_num_threads(threads)
     freed_memory_retained = retain_freed_memory()
-    denormals_flushed = flush_denormals()
+    with subnormals_flushed() as denormals_flushed:  # what the learners' training does, reported
+        pass
     if engine not in ENGINES:
         raise ValueError(f"engine {engine!r}; expected one of {', '.join(ENGINES)}")
     if engine == "single" and precision != "fp32":

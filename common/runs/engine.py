@@ -17,8 +17,7 @@ from typing import Any
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import (BF16_EMULATED, flush_denormals, has_native_bf16, retain_freed_memory,
-                                    training_device)
+from common.algorithm.device import BF16_EMULATED, has_native_bf16, retain_freed_memory, training_device
 from common.algorithm.report import ClientReport
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
@@ -33,7 +32,6 @@ def run_batched_federation(config: ExperimentConfig, run_dir: Path, partition: P
     """Run (or resume) ``config`` in this process; the run directory ends as the Flower path's does."""
     torch.set_num_threads(config.torch_threads * config.parallel_clients)  # the CPU budget a simulation uses
     retain_freed_memory()
-    flush_denormals()
     server = FederatedServer.start(config, run_dir)
     if server.completed_rounds:
         progress(f"resuming {run_dir} after round {server.completed_rounds} of {config.rounds}")
