@@ -499,7 +499,7 @@ def _add_build_commands(subparsers) -> None:
         "--action-noise",
         type=float,
         default=None,
-        help="Gaussian noise std on medium/expert actions (default: expert 0.03, medium 0.05)",
+        help="Gaussian noise std on medium/expert actions (default: expert 0.03, HalfCheetah's 0.1; medium 0.05)",
     )
     build.add_argument(
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"

@@ -40,6 +40,7 @@ from common.tasks.mujoco.levels import (
     build_partition,
     client_levels,
     collect_episodes,
+    level_provenance,
     parse_spec,
     replay_to_transitions,
 )
@@ -345,6 +346,15 @@ def test_action_noise_defaults_per_level():
     np.testing.assert_array_equal(first_actions("expert"), first_actions("expert", action_noise=0.03))
     np.testing.assert_array_equal(first_actions("medium"), first_actions("medium", action_noise=0.05))
     assert not np.array_equal(first_actions("medium"), first_actions("medium", action_noise=0.0))
+
+
+def test_halfcheetahs_expert_defaults_to_wider_noise_and_its_key_says_so():
+    def key_noise(env_id, level, **noise):
+        return level_provenance(env_id, level, **noise)["action_noise"]
+
+    assert key_noise("HalfCheetah-v5", "expert") == 0.1 and key_noise("HalfCheetah-v5", "medium") == 0.05
+    assert key_noise("Hopper-v5", "expert") == key_noise("Walker2d-v5", "expert") == 0.03
+    assert key_noise("HalfCheetah-v5", "expert", action_noise=0.03) == 0.03
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -65,6 +65,12 @@ BEHAVIOUR_RUNS_DIR = Path(os.environ.get("FEDORA_BEHAVIOUR_RUNS", ".behaviour-ru
 # medium 1055 / 1124 / 1123 / 1157 (0.34 of the expert's at 0.05); HalfCheetah expert 10218 / 10000 / 9843 / 9081,
 # medium 3392 / 3351 / 3240 / 3217; Walker2d expert 4520 / 4545 / 4512 / 4492, medium 2277 / 2126 / 1773 / 2292.
 DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
+# Where a task's expert data need more: centralized TD3-BC on 50k HalfCheetah expert transitions at 0.03 stayed
+# at or below 17.0 normalized in 100k steps (two runs), the expert's near-deterministic gait leaving the critic
+# no neighbouring actions to rank; at 0.1 (dataset return about 0.9 of the noise-free expert's, as D4RL's
+# halfcheetah-expert, samples of a stochastic SAC policy, is of its reference) its best evaluations in 300k
+# steps were 90.5 and 93.5 (two seeds; README, "Other measurements").
+TASK_ACTION_NOISE = {"HalfCheetah-v5": {"expert": 0.1}}
 # Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
 COLLECTION_VERSION = 1
 
@@ -111,15 +117,18 @@ def collect_episodes(
         torch.set_num_threads(threads)
 
 
-def level_action_noise(level: str, action_noise: float | None) -> float:
-    """The noise std a level is collected with: ``action_noise`` if given, else :data:`DEFAULT_ACTION_NOISE`."""
+def level_action_noise(env_id: str, level: str, action_noise: float | None) -> float:
+    """The noise std a level is collected with: ``action_noise`` if given, else the task's
+    :data:`TASK_ACTION_NOISE` or :data:`DEFAULT_ACTION_NOISE`."""
     if level not in DEFAULT_ACTION_NOISE:
         return 0.0  # random actions need none; medium-replay is replayed, not collected
-    return DEFAULT_ACTION_NOISE[level] if action_noise is None else float(action_noise)
+    if action_noise is not None:
+        return float(action_noise)
+    return TASK_ACTION_NOISE.get(env_id, {}).get(level, DEFAULT_ACTION_NOISE[level])
 
 
 def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress):
-    action_noise = level_action_noise(level, action_noise)
+    action_noise = level_action_noise(env_id, level, action_noise)
 
     policy = load_behaviour_policy(env_id, level, behaviours_dir, seed=seed)
     noise_rng = np.random.default_rng(seed + 1)
@@ -255,7 +264,7 @@ def level_provenance(
         "env_id": env_id,
         "level": level,
         "behaviour": behaviour_fingerprint(env_id, level, behaviours_dir),
-        "action_noise": level_action_noise(level, action_noise),
+        "action_noise": level_action_noise(env_id, level, action_noise),
         "seed": int(seed),
         "num_envs": None if level == "medium-replay" else int(num_envs),  # the replay is one env
         "versions": simulator_versions(),
