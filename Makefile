@@ -7,7 +7,8 @@ VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 TORCH ?= torch==2.13.0
 ARGS ?=
-# Test files spread over two pytest workers (a file stays on one: its tests may share a fixture's processes).
+# Tests spread over two pytest workers; a module whose tests share a fixture or a resource marks itself
+# pytest.mark.xdist_group and stays on one.
 TEST_WORKERS ?= 2
 
 .PHONY: run test bench d3rlpy compose-smoke docker-lock
@@ -31,7 +32,7 @@ bench: $(STAMP)
 
 # pytest exits 5 when it collects nothing: that is a failure here too.
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS); status=$$?; \
+	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status
 
 # The image built and the compose federation run on a private Docker engine (root; see docker/compose-smoke.sh).

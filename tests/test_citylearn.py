@@ -21,6 +21,8 @@ from common.tasks.citylearn import ACTION_DIM, BEHAVIOURS_DIR, CITYLEARN, TRAINE
 from common.tasks.citylearn.district import ENV_ID, EPISODE_HOURS, WEEKS
 from fedora_tools.citylearn_behaviours import LEVEL_FRACTIONS, choose_levels
 
+pytestmark = pytest.mark.xdist_group("test_citylearn")  # one pytest worker: its tests share the environment
+
 REPO = Path(__file__).resolve().parent.parent
 
 

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("test_deploy_files")  # one pytest worker: its tests share the certificates
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DOCKER = REPO_ROOT / "docker"
 DEPLOY = REPO_ROOT / "deploy"

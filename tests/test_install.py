@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("test_install")  # one pytest worker: its tests share the installed venv
+
 REPO = Path(__file__).resolve().parent.parent
 TORCH = os.environ.get("TORCH", "torch==2.13.0")  # as the Makefile: an open range pulls a CUDA build
 INSTALL_TIMEOUT_S = 900

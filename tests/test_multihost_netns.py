@@ -42,7 +42,10 @@ TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_clie
 
 _unavailable = namespaces_unavailable() or (None if shutil.which("openssl") and shutil.which("ssh-keygen")
                                             else "openssl and ssh-keygen are needed by deploy/make-certs.sh")
-pytestmark = pytest.mark.skipif(_unavailable is not None, reason=f"multi-host test skipped: {_unavailable}")
+pytestmark = [
+    pytest.mark.skipif(_unavailable is not None, reason=f"multi-host test skipped: {_unavailable}"),
+    pytest.mark.xdist_group("netns"),  # one pytest worker: both tests use the same namespaces and subnet
+]
 
 
 def host_env(home: Path, **extra: str) -> dict[str, str]:

@@ -34,6 +34,8 @@ from common.tasks.turtlebot.env import (
 )
 from common.tasks.turtlebot.plot import plot_trajectories, rollout_path
 
+pytestmark = pytest.mark.xdist_group("test_turtlebot")  # one pytest worker: its tests share the behaviour statistics
+
 # ------------------------------------------------------------------------------------------ kinematics
 
 
