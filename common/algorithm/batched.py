@@ -9,6 +9,9 @@ policy-delay phase skips an actor update, is masked out of that update: its weig
 targets do not move). The state a round starts from and ends with is :class:`LocalLearner`'s own
 ``state_dict`` per client, so the two learners are interchangeable round by round.
 
+The terms of the update (critic target, losses, J_i, decay) are :mod:`common.algorithm.losses`, the
+single learner's own, called over the leading client axis.
+
 ``precision="bf16"`` runs the matmuls under CPU/CUDA autocast in bfloat16; weights, Adam moments,
 targets and their soft updates, critic outputs, TD targets and losses stay float32.
 """
@@ -16,6 +19,7 @@ targets and their soft updates, critic outputs, TD targets and losses stay float
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -24,7 +28,8 @@ import torch
 
 from common.algorithm.adam import BETAS, EPSILON
 from common.algorithm.device import subnormals_flushed
-from common.algorithm.learner import LocalLearner, LocalObjective, ModelSpec
+from common.algorithm.learner import LocalLearner, ModelSpec
+from common.algorithm.losses import LocalObjective, actor_loss, critic_loss, critic_target, decayed, policy_value
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
 
@@ -192,8 +197,7 @@ class BatchedLearner:
         values = self.policy_values(self.actor, self.critic)
         updates = []
         for client in range(self.count):
-            if self.objective.local_decay and federated_values[client] >= values[client]:
-                self.decay[client] *= self.objective.decay_rate
+            self.decay[client] = decayed(self.objective, self.decay[client], federated_values[client], values[client])
             self.rounds_done[client] += 1
             metrics = LocalMetrics(policy_value=values[client], federated_policy_value=federated_values[client],
                                    local_decay=self.decay[client], local_steps=int(local_steps[client]),
@@ -208,10 +212,9 @@ class BatchedLearner:
     def policy_values(self, actor: StackedMLP, critic: StackedMLP) -> list[float]:
         """J_c = mean over client c's own states of Q_1(s, pi(s)) (padding rows excluded)."""
         with self.autocast():
-            actions = self.act(actor, self.observations)
-            q1 = self.q1(critic, self.observations, actions).float()
-        valid = torch.arange(q1.shape[1], device=self.device)[None, :] < self.sizes[:, None]
-        return ((q1 * valid).sum(1) / self.sizes).tolist()
+            q1 = self.q1(critic, self.observations, self.act(actor, self.observations))
+        values: list[float] = policy_value(q1, self.sizes).tolist()
+        return values
 
     # --- K local steps for every client ---
 
@@ -219,9 +222,9 @@ class BatchedLearner:
     def train(self, steps: list[int]) -> dict[str, list[float]]:
         objective = self.objective
         with torch.no_grad(), self.autocast():  # pi_fed and pi_prev are fixed for the round: evaluate them once
-            federated_actions = (self.act(self.federated_actor, self.observations).float()
+            federated_actions = (self.act(self.federated_actor, self.observations)
                                  if objective.federated_proximal > 0 else None)
-            previous_actions = (self.act(self.previous_actor, self.observations).float()
+            previous_actions = (self.act(self.previous_actor, self.observations)
                                 if objective.previous_proximal > 0 and bool(self.has_previous_actor.any()) else None)
         critic_totals = torch.zeros(self.count, device=self.device)
         actor_totals = torch.zeros(2, self.count, device=self.device)  # actor loss, bc loss
@@ -280,25 +283,18 @@ class BatchedLearner:
                             for client, generator in enumerate(self.generators)])
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: list[bool]) -> torch.Tensor:
-        """r + gamma (1 - d) Q~(s', a~), Q~ = max(min target twin, min federated twin) when optimistic."""
-        objective, max_action = self.objective, self.spec.max_action
-        noise = self.target_noise(active)
-        noise = (noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip) * max_action
         with self.autocast():
-            next_actions = (self.act(self.target_actor, s2).float() + noise).clamp(-max_action, max_action)
-            next_value = self.twin(self.target_critic, s2, next_actions).float().min(dim=1).values
-            if objective.optimistic_critic:
-                federated = self.twin(self.federated_critic, s2, next_actions).float().min(dim=1).values
-                next_value = torch.maximum(next_value, federated)
-        return r + objective.discount * (1.0 - done) * next_value
+            return critic_target(self.objective, self.spec.max_action, r, s2, done, self.target_noise(active),
+                                 functools.partial(self.act, self.target_actor),
+                                 functools.partial(self.twin, self.target_critic),
+                                 functools.partial(self.twin, self.federated_critic))
 
     def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor,
                     active: list[bool], active_mask: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             target = self.critic_target(r, s2, done, active)
         with self.autocast():
-            q = self.twin(self.critic, s, a).float()  # [C, 2, B]
-        losses = ((q - target[:, None, :]) ** 2).mean(dim=2).sum(dim=1)  # per client: mse(Q1, y) + mse(Q2, y)
+            losses = critic_loss(self.twin(self.critic, s, a), target)  # [C]
         losses.sum().backward()  # clients' parameters are disjoint: each gets its own loss's gradient
         self.critic_optimizer.step(None if all(active) else _members(active, 2))
         return losses.detach()
@@ -306,20 +302,12 @@ class BatchedLearner:
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
                    previous_actions: torch.Tensor | None, decay: torch.Tensor, chosen: list[bool],
                    update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """decay_c (-lambda_c Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
-        + alpha_prev ||pi(s) - pi_prev(s)||^2 for each client c; no gradient reaches the critic."""
-        objective = self.objective
+        """Each client's actor loss (no gradient reaches the critic); only the clients in ``update`` step."""
         with self.autocast():
-            actions = self.act(self.actor, s).float()
-            q = self.q1(self.critic, s, actions, detach=True).float()
-        lam = objective.td3bc_alpha / q.abs().mean(dim=1).detach()
-        bc = ((actions - a) ** 2).mean(dim=(1, 2))
-        losses = decay * (-lam * q.mean(dim=1) + bc)
-        if objective.federated_proximal > 0 and federated_actions is not None:
-            losses = losses + objective.federated_proximal * ((actions - federated_actions) ** 2).mean(dim=(1, 2))
-        if objective.previous_proximal > 0 and previous_actions is not None:
-            previous = ((actions - previous_actions) ** 2).mean(dim=(1, 2))
-            losses = losses + objective.previous_proximal * torch.where(self.has_previous_actor, previous, 0.0)
+            actions = self.act(self.actor, s)
+            q = self.q1(self.critic, s, actions)
+        losses, bc = actor_loss(self.objective, actions, q, a, decay, federated_actions, previous_actions,
+                                self.has_previous_actor)
         torch.where(update, losses, 0.0).sum().backward()
         self.actor_optimizer.step(None if all(chosen) else _members(chosen, 1))
         return losses.detach(), bc.detach()
@@ -336,20 +324,21 @@ class BatchedLearner:
     # --- the networks, batched over clients ---
 
     def act(self, actor: StackedMLP, observations: torch.Tensor) -> torch.Tensor:
-        return self.spec.max_action * torch.tanh(actor.forward(observations))
+        """pi(s) of every client in float32: [C, B, act]."""
+        return (self.spec.max_action * torch.tanh(actor.forward(observations))).float()
 
     def twin(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Both heads of every client: [C, 2, B]."""
+        """Both heads of every client in float32: [C, 2, B]."""
         x = torch.cat([observations, actions], dim=-1)
         count, batch, width = x.shape
         x = x[:, None].expand(count, 2, batch, width).reshape(2 * count, batch, width)
-        return critic.forward(x).view(count, 2, batch)
+        return critic.forward(x).view(count, 2, batch).float()
 
-    def q1(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor,
-           detach: bool = False) -> torch.Tensor:
-        """Q_1 of every client: [C, B]."""
+    def q1(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q_1 of every client in float32, [C, B], through detached weights: the actor loss differentiates
+        through Q_1 into pi, never into the critic."""
         x = torch.cat([observations, actions], dim=-1)
-        return critic.forward(x, detach=detach, heads=slice(0, None, 2)).squeeze(-1)
+        return critic.forward(x, detach=True, heads=slice(0, None, 2)).squeeze(-1).float()
 
     @contextlib.contextmanager
     def autocast(self) -> Iterator[None]:

@@ -1,11 +1,9 @@
 """One client's side of FEDORA: K local TD3-BC steps with federated optimism, proximal terms and decay.
 
-Equation numbers refer to the paper (Rengarajan et al., NeurIPS 2024):
-critic target (eq. critic_update) with Q~ = max(Q_i, Q_fed), actor loss (eq.
-actor_loss_update) = decay * L_local + alpha_fed * prox(pi_fed) [+ alpha_prev *
-prox(pi_prev)], and the decay rule of Section "Decaying the Influence of Local Data".
-The same learner, with the switches off, is plain TD3-BC (Fed-A, Fed-AC,
-centralized and individual baselines).
+The terms themselves (critic target, critic and actor losses, J_i, the decay rule) are
+:mod:`common.algorithm.losses`, shared with the batched learner; this module holds one client's
+networks, optimisers, sampling and round. The same learner, with the switches off, is plain TD3-BC
+(Fed-A, Fed-AC, centralized and individual baselines).
 """
 
 from __future__ import annotations
@@ -17,10 +15,10 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from common.algorithm.adam import FusedAdam
 from common.algorithm.device import subnormals_flushed
+from common.algorithm.losses import LocalObjective, actor_loss, critic_loss, critic_target, decayed, policy_value
 from common.algorithm.networks import Actor, TwinCritic
 from common.algorithm.packing import layout_fingerprint, pack, unpack_into
 from common.algorithm.report import LocalMetrics, LocalUpdate
@@ -53,25 +51,6 @@ def initial_vectors(spec: ModelSpec, seed: int) -> tuple[np.ndarray, np.ndarray]
     """The server's pi_fed^1 and Q_fed^1."""
     torch.manual_seed(seed)
     return pack(spec.actor()), pack(spec.critic())
-
-
-@dataclass(frozen=True)
-class LocalObjective:
-    """The terms of the local update; FEDORA and every baseline are settings of these."""
-
-    optimistic_critic: bool
-    federated_proximal: float  # alpha_fed
-    previous_proximal: float  # alpha_prev
-    local_decay: bool
-    decay_rate: float  # delta
-    personal_actor_layers: int  # last k actor layers kept local, never taken from pi_fed (HDAFL); 0 = none
-    td3bc_alpha: float
-    discount: float
-    tau: float
-    policy_noise: float
-    noise_clip: float
-    policy_delay: int
-    batch_size: int
 
 
 class DeviceDataset:
@@ -154,8 +133,7 @@ class LocalLearner:
         federated_policy_value = self.policy_value(self.federated_actor, self.federated_critic)
         losses = self.train(local_steps)
         policy_value = self.policy_value(self.actor, self.critic)
-        if self.objective.local_decay and federated_policy_value >= policy_value:
-            self.decay *= self.objective.decay_rate
+        self.decay = decayed(self.objective, self.decay, federated_policy_value, policy_value)
         self.previous_actor.load_state_dict(self.actor.state_dict())
         self.has_previous_actor = True
         self.rounds_done += 1
@@ -177,7 +155,7 @@ class LocalLearner:
     def policy_value(self, actor: Actor, critic: TwinCritic) -> float:
         """J = mean over all local states of Q_1(s, pi(s))."""
         states = self.data.observations
-        return float(critic.q1(states, actor(states)).mean())
+        return float(policy_value(critic.q1(states, actor(states))))
 
     # --- K local steps of TD3-BC with FEDORA's terms ---
 
@@ -206,22 +184,15 @@ class LocalLearner:
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "bc_loss": bc_loss}
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        """r + gamma (1 - d) Q~(s', a~), Q~ = max(min target twin, min federated twin) when optimistic."""
-        objective, max_action = self.objective, self.spec.max_action
         noise = torch.randn(s2.shape[0], self.spec.action_dim, generator=self.generator, device=self.device)
-        noise = (noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip) * max_action
-        next_actions = (self.target_actor(s2) + noise).clamp(-max_action, max_action)
-        next_value = self.target_critic(s2, next_actions).min(dim=0).values
-        if objective.optimistic_critic:
-            next_value = torch.maximum(next_value, self.federated_critic(s2, next_actions).min(dim=0).values)
-        return r + objective.discount * (1.0 - done) * next_value
+        return critic_target(self.objective, self.spec.max_action, r, s2, done, noise, self.target_actor,
+                             self.target_critic, self.federated_critic)
 
     def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
                     done: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             target = self.critic_target(r, s2, done)
-        q = self.critic(s, a)  # [2, batch]
-        loss = ((q - target) ** 2).mean(dim=1).sum()  # mse(Q_1, y) + mse(Q_2, y), as TD3
+        loss = critic_loss(self.critic(s, a), target)
         self.critic_optimizer.zero_grad()
         loss.backward()
         self.critic_optimizer.step()
@@ -229,19 +200,9 @@ class LocalLearner:
 
     def actor_loss(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
                    previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """decay * (-lambda Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
-        + alpha_prev ||pi(s) - pi_prev(s)||^2; squared norms are means over batch and action dims, as TD3-BC."""
-        objective = self.objective
         actions = self.actor(s)
-        q = self.critic.q1(s, actions)
-        lam = objective.td3bc_alpha / q.abs().mean().detach()
-        bc = F.mse_loss(actions, a)
-        loss = self.decay * (-lam * q.mean() + bc)
-        if objective.federated_proximal > 0 and federated_actions is not None:
-            loss = loss + objective.federated_proximal * F.mse_loss(actions, federated_actions)
-        if objective.previous_proximal > 0 and previous_actions is not None:
-            loss = loss + objective.previous_proximal * F.mse_loss(actions, previous_actions)
-        return loss, bc
+        return actor_loss(self.objective, actions, self.critic.q1(s, actions), a, self.decay, federated_actions,
+                          previous_actions)
 
     def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
                    previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
