@@ -171,9 +171,11 @@ class BatchedLearner:
     def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
                   local_steps: Sequence[int]) -> list[LocalUpdate]:
         """Each client starts from pi_fed (and Q_fed unless the critic stays local), trains its own K, is
-        measured and decays, exactly as :meth:`LocalLearner.run_round`."""
+        measured and decays, exactly as :meth:`LocalLearner.run_round`. The vectors are one pi_fed (Q_fed)
+        for every client, [n], or one per client, [C, n], when the clients belong to different federations
+        (the runs of a grid trained together)."""
         first_round = torch.tensor([done == 0 for done in self.rounds_done], device=self.device)
-        _fill_actor(self.federated_actor, federated_actor, self.spec, self.device)
+        _fill_actor(self.federated_actor, federated_actor, self.device)
         personal = self.objective.personal_actor_layers
         keep = [(w.detach().clone(), b.detach().clone()) for w, b in
                 zip(self.actor.weights[len(self.actor.weights) - personal:],
@@ -186,7 +188,7 @@ class BatchedLearner:
                 weight.copy_(torch.where(first_round.view(-1, 1, 1), weight, kept_weight))
                 bias.copy_(torch.where(first_round.view(-1, 1, 1), bias, kept_bias))
         if federated_critic is not None:
-            _fill_critic(self.federated_critic, federated_critic, self.spec, self.device)
+            _fill_critic(self.federated_critic, federated_critic, self.device)
             self.critic.copy_(self.federated_critic)
         else:  # Fed-A: the critic never leaves the client; Q_fed is simply the local critic
             self.federated_critic.copy_(self.critic)
@@ -425,27 +427,37 @@ def _pack_critic(critic: StackedMLP, client: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def _fill_actor(actor: StackedMLP, vector: np.ndarray, spec: ModelSpec, device: torch.device) -> None:
-    """Every client's copy set from one packed actor vector (pi_fed)."""
-    source, offset = torch.as_tensor(vector, device=device), 0
+def _fill_actor(actor: StackedMLP, vectors: np.ndarray, device: torch.device) -> None:
+    """Every client's copy set from packed actor vectors: one pi_fed [n] for all, or one per client [C, n]."""
+    source, offset = _member_rows(vectors, device), 0
+    members = source.shape[0]
     for weight, bias in zip(actor.weights, actor.biases):
-        count = weight.shape[1] * weight.shape[2]
-        weight.copy_(source[offset: offset + count].view(weight.shape[2], weight.shape[1]).t()[None])
+        count = weight.shape[1] * weight.shape[2]  # nn.Linear's [out, in], stacked transposed as [in, out]
+        weight.copy_(source[:, offset: offset + count].view(members, weight.shape[2], weight.shape[1]).transpose(1, 2))
         offset += count
-        bias.copy_(source[offset: offset + bias.shape[2]].view(1, 1, -1))
+        bias.copy_(source[:, offset: offset + bias.shape[2]].view(members, 1, -1))
         offset += bias.shape[2]
 
 
 @torch.no_grad()
-def _fill_critic(critic: StackedMLP, vector: np.ndarray, spec: ModelSpec, device: torch.device) -> None:
-    source, offset = torch.as_tensor(vector, device=device), 0
+def _fill_critic(critic: StackedMLP, vectors: np.ndarray, device: torch.device) -> None:
+    """The same for twin critics: client c's two heads are rows 2c and 2c+1 of the member axis."""
+    source, offset = _member_rows(vectors, device), 0
+    members = source.shape[0]
     for weight, bias in zip(critic.weights, critic.biases):
-        count = 2 * weight.shape[1] * weight.shape[2]
-        weight.copy_(source[offset: offset + count].view(2, weight.shape[1], weight.shape[2]).repeat(
-            weight.shape[0] // 2, 1, 1))
+        clients, (inputs, outputs) = weight.shape[0] // 2, weight.shape[1:]
+        count = 2 * inputs * outputs
+        weight.view(clients, 2, inputs, outputs).copy_(
+            source[:, offset: offset + count].view(members, 2, inputs, outputs))
         offset += count
-        bias.copy_(source[offset: offset + 2 * bias.shape[2]].view(2, 1, -1).repeat(bias.shape[0] // 2, 1, 1))
-        offset += 2 * bias.shape[2]
+        bias.view(clients, 2, 1, outputs).copy_(source[:, offset: offset + 2 * outputs].view(members, 2, 1, outputs))
+        offset += 2 * outputs
+
+
+def _member_rows(vectors: np.ndarray, device: torch.device) -> torch.Tensor:
+    """[n] or [C, n] packed vectors as a [1 or C, n] tensor (one row broadcasts to every client)."""
+    source = torch.as_tensor(vectors, device=device)
+    return source[None] if source.dim() == 1 else source
 
 
 def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: int) -> StackedAdam:
