@@ -252,7 +252,7 @@ bash ../deploy/make-certs.sh --out certs --sans "DNS:superlink" --clients 2 >/de
 mkdir -p volumes/superlink-state volumes/runs volumes/client-000/data volumes/client-000/state \
     volumes/client-001/data volumes/client-001/state
 echo "must not reach the image" >volumes/runs/canary.txt
-export FEDORA_UID=0 FEDORA_GID=0  # as the README says: the owner of certs/ and volumes/ (root here)
+export FEDORA_UID=0 FEDORA_GID=0  # as docs/deployment.md says: the owner of certs/ and volumes/ (root here)
 export PYTHON_IMAGE=$base TORCH_INDEX_URL=http://$gateway:$index_port/simple \
     PIP_INDEX_URL=http://$gateway:$index_port/simple PIP_TRUSTED_HOST=$gateway
 for secret in ../.git .env certs/ca.key certs/superlink.key certs/supernodes/client-000.key \
@@ -307,7 +307,7 @@ say "preparing a 2-client pendulum experiment in the serverapp container"
 cp volumes/runs/data/pendulum/*/client_000.npz volumes/client-000/data/
 cp volumes/runs/data/pendulum/*/client_001.npz volumes/client-001/data/
 
-submit() {  # submit RUN_NAME [submit-run.sh options]: in a serverapp container, as the README does
+submit() {  # submit RUN_NAME [submit-run.sh options]: in a serverapp container, as docs/deployment.md does
     local name=$1
     shift
     timeout "$RUN_S" "$compose_bin" "${compose_files[@]}" run --rm --no-deps --entrypoint bash serverapp \

@@ -56,7 +56,7 @@ def retain_freed_memory() -> bool:
 
     The batched learner's activations and gradients are [2C, 256, 256] float32 tensors (5 MB at C = 10), freed
     and allocated again every step. By default glibc serves them with fresh mmaps or trims them off its heap,
-    so every step page-faults them in again (README, "Freed memory retained", has the measurements). Both
+    so every step page-faults them in again (docs/performance.md, "Freed memory retained", has the measurements). Both
     settings are needed: an explicit trim threshold alone turns off glibc's dynamic mmap threshold. Returns
     whether the C library took both (False off glibc); idempotent.
     """
@@ -73,7 +73,7 @@ def subnormals_flushed() -> Iterator[bool]:
 
     Long training drives some values there (the Adam moments of a ReLU unit that no longer fires decay
     geometrically), and the CPU computes on subnormals through a slow path: ten bf16 clients fell from 555 to
-    414 client steps/s over 16,000 steps without this, and stayed at 518-592 with it (README, "Subnormals
+    414 client steps/s over 16,000 steps without this, and stayed at 518-592 with it (docs/performance.md, "Subnormals
     flushed"). The learners train inside it; outside it the process keeps IEEE arithmetic, which the
     server's aggregation needs (its weights may be subnormal, and numpy shares the CPU's mode). Also a decorator.
     """

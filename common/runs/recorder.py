@@ -253,7 +253,7 @@ def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, 
 
 
 def export_policy(run_dir: Path, actor: Actor) -> Path:
-    """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see README)."""
+    """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see docs/usage.md)."""
     linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
     arrays = {"max_action": np.array(actor.max_action, dtype=np.float32)}
     for index, layer in enumerate(linear_layers):
@@ -265,7 +265,7 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
 
 
 def numpy_policy(path: Path):
-    """The README's loader: ReLU MLP + tanh * max_action, numpy only."""
+    """The loader docs/usage.md shows: ReLU MLP + tanh * max_action, numpy only."""
     weights = np.load(path)
     layers = sum(1 for key in weights.files if key.startswith("W"))
 

@@ -4,7 +4,7 @@
 # (behaviours/Hopper-v5/), built on first use into $MINARI_DATASETS_PATH (level datasets, Minari format) and
 # the partition cache ($FEDORA_DATA_DIR). Normalized score: 0 = uniform random actions, 100 = the committed
 # expert (the references in behaviours/Hopper-v5/{random,expert}.json).
-# The paper runs 750 rounds; on a 2-core CPU a round takes 13-15 s in Flower's simulation (README, Performance),
+# The paper runs 750 rounds; on a 2-core CPU a round takes 13-15 s in Flower's simulation (docs/performance.md),
 # so try `--set rounds=20` first, or `--set engine=batched` for sweeps on one machine.
 name: hopper-expert-medium-fedora
 task: hopper

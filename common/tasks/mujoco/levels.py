@@ -69,7 +69,7 @@ DEFAULT_ACTION_NOISE = {"expert": 0.03, "medium": 0.05}
 # at or below 17.0 normalized in 100k steps (two runs), the expert's near-deterministic gait leaving the critic
 # no neighbouring actions to rank; at 0.1 (dataset return about 0.9 of the noise-free expert's, as D4RL's
 # halfcheetah-expert, samples of a stochastic SAC policy, is of its reference) its best evaluations in 300k
-# steps were 90.5 and 93.5 (two seeds; README, "Other measurements").
+# steps were 90.5 and 93.5 (two seeds; docs/measurements.md).
 TASK_ACTION_NOISE = {"HalfCheetah-v5": {"expert": 0.1}}
 # Part of every level dataset's key: bump it when a change to the collection code changes the data it makes.
 COLLECTION_VERSION = 1

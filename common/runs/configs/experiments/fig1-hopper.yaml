@@ -8,5 +8,5 @@ grid:
   seed: [0, 1, 2, 3]
 note: >
   Paper setting. Not run here in full: one 10-client round takes 12.4-14.7 s on the batched engine (fp32,
-  2 cores, README "Performance"), so 750 rounds x 3 federated algorithms x 4 seeds is about 35 h. See
+  2 cores, docs/performance.md), so 750 rounds x 3 federated algorithms x 4 seeds is about 35 h. See
   fig1-hopper-reduced.yaml.
