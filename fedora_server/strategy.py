@@ -30,6 +30,7 @@ from flwr.server.strategy import Strategy
 from common.algorithm.report import ClientReport, ReportError
 from common.runs.config import to_json
 from common.runs.server import FederatedServer, sample_clients
+from fedora_server.names import ClientNames
 
 FIRST_ROUND_WAIT_S = 120  # how long round 1 waits for every client to connect before starting with fewer
 
@@ -50,8 +51,7 @@ class FedoraStrategy(Strategy):
         }
         self.round_started = time.monotonic()
         self.sampled: list[str] = []  # node ids asked to fit this round
-        self.names: dict[str, str] = {}  # node id -> the client name recorded for it
-        self.owners: dict[str, str] = {}  # client name -> the node id that holds it
+        self.client_names = ClientNames()
         self.connected: set[str] = set()  # node ids available when this round was configured
 
     def absolute_round(self, server_round: int) -> int:
@@ -85,8 +85,8 @@ class FedoraStrategy(Strategy):
         available = client_manager.all()
         if wanted >= len(available):
             return list(available.values())
-        self.learn_names([proxy for cid, proxy in available.items() if cid not in self.names], round_number)
-        by_key = {self.names.get(cid, f"~{cid}"): proxy for cid, proxy in available.items()}  # unnamed sort last
+        self.learn_names([proxy for cid, proxy in available.items() if cid not in self.client_names], round_number)
+        by_key = {self.client_names.sort_key(cid): proxy for cid, proxy in available.items()}
         return [by_key[key] for key in sample_clients(list(by_key), wanted, self.config.seed, round_number)]
 
     def learn_names(self, proxies: list[ClientProxy], round_number: int) -> None:
@@ -102,25 +102,7 @@ class FedoraStrategy(Strategy):
         with ThreadPoolExecutor(max_workers=max(1, len(proxies))) as pool:
             for proxy, name in pool.map(ask, proxies):
                 if isinstance(name, str) and name:
-                    self.record_name(proxy.cid, name)
-
-    def record_name(self, cid: str, claimed: str) -> str:
-        """The name recorded for node ``cid``: the one it claims, unless another connected node holds it (then
-        ``node-<id>``, so two nodes never share one metrics column). A restarted SuperNode comes back with a
-        new node id; its name passes to it once the old node is gone."""
-        if cid in self.names:
-            return self.names[cid]
-        if claimed and self.owners.get(claimed) not in (None, cid) and self.owners[claimed] not in self.connected:
-            self.names.pop(self.owners.pop(claimed), None)
-        owner = self.owners.setdefault(claimed, cid) if claimed else None
-        if owner == cid:
-            self.names[cid] = claimed
-        else:
-            self.names[cid] = f"node-{cid}"
-            if claimed:
-                log(WARNING, "node %s claims the client name %r of node %s: recorded as %s", cid, claimed, owner,
-                    self.names[cid])
-        return self.names[cid]
+                    self.client_names.record(proxy.cid, name, self.connected)
 
     def aggregate_fit(self, server_round: int, results: list[tuple[ClientProxy, FitRes]],
                       failures: list) -> tuple[Parameters | None, dict[str, Scalar]]:
@@ -128,11 +110,12 @@ class FedoraStrategy(Strategy):
         for proxy, fit_res in results:
             report = to_client_report(proxy, fit_res)
             if report is None:
-                unreadable.append(self.names.get(proxy.cid, f"node-{proxy.cid}"))
+                unreadable.append(self.client_names.name_of(proxy.cid))
             else:
-                reports.append(dataclasses.replace(report, name=self.record_name(proxy.cid, report.name)))
+                name = self.client_names.record(proxy.cid, report.name, self.connected)
+                reports.append(dataclasses.replace(report, name=name))
         answered = {proxy.cid for proxy, _ in results}
-        lost = [self.names.get(cid, f"node-{cid}") for cid in self.sampled if cid not in answered]
+        lost = [self.client_names.name_of(cid) for cid in self.sampled if cid not in answered]
         round_number = self.absolute_round(server_round)
         if failures or lost:
             log(WARNING, "round %d: %d client(s) failed or timed out: %s (%s)", round_number,
