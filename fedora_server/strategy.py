@@ -13,6 +13,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from logging import INFO, WARNING
 
+import numpy as np
 from flwr.common import (
     FitIns,
     FitRes,
@@ -20,14 +21,14 @@ from flwr.common import (
     Parameters,
     Scalar,
     ndarrays_to_parameters,
-    parameters_to_ndarrays,
 )
 from flwr.common.logger import log
 from flwr.server.client_manager import ClientManager
 from flwr.server.client_proxy import ClientProxy
 from flwr.server.strategy import Strategy
 
-from common.algorithm.report import ClientReport, ReportError
+from common.algorithm.packing import PackingError, vector_from_npy
+from common.algorithm.report import ClientReport, ReportError, claimed_name
 from common.runs.config import to_json
 from common.runs.server import FederatedServer, sample_clients
 from fedora_server.names import ClientNames
@@ -107,12 +108,13 @@ class FedoraStrategy(Strategy):
     def aggregate_fit(self, server_round: int, results: list[tuple[ClientProxy, FitRes]],
                       failures: list) -> tuple[Parameters | None, dict[str, Scalar]]:
         reports, unreadable = [], []
+        lengths = (self.server.actor_length, self.server.critic_length)
         for proxy, fit_res in results:
-            report = to_client_report(proxy, fit_res)
+            name = self.client_names.record(proxy.cid, claimed_name(fit_res.metrics), self.connected)
+            report = to_client_report(name, proxy.cid, fit_res, lengths)
             if report is None:
-                unreadable.append(self.client_names.name_of(proxy.cid))
+                unreadable.append(name)
             else:
-                name = self.client_names.record(proxy.cid, report.name, self.connected)
                 reports.append(dataclasses.replace(report, name=name))
         answered = {proxy.cid for proxy, _ in results}
         lost = [self.client_names.name_of(cid) for cid in self.sampled if cid not in answered]
@@ -138,11 +140,23 @@ class FedoraStrategy(Strategy):
         return None
 
 
-def to_client_report(proxy: ClientProxy, fit_res: FitRes) -> ClientReport | None:
-    """A Flower reply as a ClientReport; None (and a warning) if it is not even shaped like one."""
+def to_client_report(name: str, cid: str, fit_res: FitRes, lengths: tuple[int, int]) -> ClientReport | None:
+    """A Flower reply as a ClientReport; None (and a warning) if it is not even shaped like one. Anything
+    wrong with one reply (an exception of any kind) drops that reply, never the round."""
     try:
-        return ClientReport.from_wire(parameters_to_ndarrays(fit_res.parameters), fit_res.num_examples,
-                                      fit_res.metrics)
-    except (ReportError, ValueError, TypeError) as error:
-        log(WARNING, "dropping an unreadable reply from node %s: %s", proxy.cid, error)
+        tensors = fit_res.parameters.tensors
+        if len(tensors) != 2:
+            raise ReportError(f"parameters: expected 2 vectors (actor, critic), got {len(tensors)}")
+        vectors = [read_vector(label, blob, length) for label, blob, length in zip(("actor", "critic"), tensors,
+                                                                                    lengths)]
+        return ClientReport.from_wire(vectors, fit_res.num_examples, fit_res.metrics)
+    except Exception as error:
+        log(WARNING, "dropping the reply of %s (node %s), unreadable: %s", name, cid, error)
         return None
+
+
+def read_vector(label: str, blob: bytes, length: int) -> np.ndarray:
+    try:
+        return vector_from_npy(blob, length)
+    except PackingError as error:
+        raise ReportError(f"{label} vector: {error}") from None

@@ -8,8 +8,10 @@ before they trust a vector.
 from __future__ import annotations
 
 import hashlib
+import io
 
 import numpy as np
+from numpy.lib.format import read_array_header_1_0, read_array_header_2_0, read_magic
 import torch
 from torch import nn
 
@@ -54,6 +56,38 @@ def unpack_into(module: nn.Module, vector: np.ndarray) -> None:
             count = tensor.numel()
             tensor.copy_(source[offset : offset + count].view_as(tensor))
             offset += count
+
+
+def vector_from_npy(blob: bytes, expected_length: int) -> np.ndarray:
+    """A packed vector from the ``.npy`` bytes it travels as (Flower's encoding of an ndarray). The header's
+    dtype, shape and size are checked against the model's before anything is allocated: a header declaring
+    10^12 values over 16 bytes costs nothing. Raises :class:`PackingError` naming what differs."""
+    stream = io.BytesIO(blob)
+    shape, dtype = _npy_header(stream)
+    if dtype != np.dtype("<f4"):
+        raise PackingError(f"dtype {dtype.str} is not float32")
+    if shape != (expected_length,):
+        raise PackingError(f"shape {shape} differs from ({expected_length},)")
+    payload = len(blob) - stream.tell()
+    if payload != 4 * expected_length:
+        raise PackingError(f"{payload} bytes of data after the header, expected {4 * expected_length}")
+    return np.frombuffer(blob, dtype=np.float32, count=expected_length, offset=stream.tell())
+
+
+def _npy_header(stream: io.BytesIO) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) of the ``.npy`` header at the start of ``stream``, parsed without reading the data."""
+    try:
+        version = read_magic(stream)
+    except ValueError as error:
+        raise PackingError(f"not an .npy array ({error})") from None
+    readers = {(1, 0): read_array_header_1_0, (2, 0): read_array_header_2_0}
+    if version not in readers:
+        raise PackingError(f".npy format version {version} is not 1.0 or 2.0")
+    try:
+        shape, _, dtype = readers[version](stream)
+    except ValueError as error:  # numpy's words for a header that is not a dict of shape, order and dtype
+        raise PackingError(f"unreadable .npy header ({error})") from None
+    return shape, dtype
 
 
 def check_vector(vector: np.ndarray, expected_length: int, fingerprint: str, expected_fingerprint: str) -> str | None:

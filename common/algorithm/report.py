@@ -77,14 +77,19 @@ class ClientReport:
         if len(parameters) != 2:
             raise ReportError(f"parameters: expected 2 vectors (actor, critic), got {len(parameters)}")
         values = {name: _number(metrics, name) for name in METRIC_FIELDS}
-        name = metrics.get("client-name")
         return cls(
-            name=name if isinstance(name, str) else "",  # a missing name is the receiver's to give
+            name=claimed_name(metrics),
             dataset_size=int(num_examples),
             update=LocalUpdate(parameters[0], parameters[1], LocalMetrics(**values)),  # type: ignore[arg-type]
             actor_fingerprint=_text(metrics, "actor-fingerprint"),
             critic_fingerprint=_text(metrics, "critic-fingerprint"),
         )
+
+
+def claimed_name(metrics: Mapping[str, object]) -> str:
+    """The name a reply claims; "" when it claims none (a missing name is the receiver's to give)."""
+    name = metrics.get("client-name") if isinstance(metrics, Mapping) else None
+    return name if isinstance(name, str) else ""
 
 
 def wire_key(field_name: str) -> str:
