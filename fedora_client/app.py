@@ -28,6 +28,7 @@ from flwr.client import ClientApp, NumPyClient
 from flwr.common import ConfigRecord, Context
 from flwr.common.logger import log
 
+from common.algorithm.report import CLIENT_NAME_RULE, is_usable_name, shown
 from common.data.partitions import client_dataset_path, client_name
 from common.files import write_with
 from fedora_client import LOADING_STARTED
@@ -69,6 +70,8 @@ class FedoraClient(NumPyClient):
         self.context = context
         self.node_config = dict(context.node_config)
         self.name = str(self.node_config.get("client-name") or client_name(int(self.node_config.get("partition-id", 0))))
+        if not is_usable_name(self.name):  # the server would record this node as node-<id>
+            raise ValueError(f"node config: client-name {shown(self.name)} is not usable (expected {CLIENT_NAME_RULE})")
 
     def get_properties(self, config: dict) -> dict:
         """The server orders clients by name when it samples them."""

@@ -1,8 +1,9 @@
 """Which client name each Flower node is recorded under: names are claimed by clients, so they are not trusted.
 
 Flower's node ids are random per run; a client's name (``client-name``) is what metrics.csv, the checkpoint and
-the sampling order key on. A node that claims a name another connected node holds is recorded as
-``node-<id>``, so two nodes never share one metrics column.
+the sampling order key on. A name is bounded where it enters (:func:`is_usable_name`); a node that claims
+an unusable name, or one another connected node holds, is recorded as ``node-<id>``, so two nodes never share
+one metrics column and no name can split a log line or a CSV header.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from collections.abc import Collection
 from logging import WARNING
 
 from flwr.common.logger import log
+
+from common.algorithm.report import CLIENT_NAME_RULE, is_usable_name, shown
 
 
 class ClientNames:
@@ -30,11 +33,15 @@ class ClientNames:
         return self.names.get(cid, f"~{cid}")
 
     def record(self, cid: str, claimed: str, connected: Collection[str]) -> str:
-        """The name recorded for node ``cid``: the one it claims, unless another node of ``connected`` holds it
-        (then ``node-<id>``). A restarted SuperNode comes back with a new node id; its name passes to it once
+        """The name recorded for node ``cid``: the one it claims, unless that is unusable or another node of
+        ``connected`` holds it (then ``node-<id>``). A restarted SuperNode comes back with a new node id; its name passes to it once
         the old node is gone."""
         if cid in self.names:
             return self.names[cid]
+        if claimed and not is_usable_name(claimed):
+            log(WARNING, "node %s claims the client name %s (expected %s): recorded as node-%s", cid,
+                shown(claimed), CLIENT_NAME_RULE, cid)
+            claimed = ""
         if claimed and self.owners.get(claimed) not in (None, cid) and self.owners[claimed] not in connected:
             self.names.pop(self.owners.pop(claimed), None)
         owner = self.owners.setdefault(claimed, cid) if claimed else None
@@ -43,6 +50,6 @@ class ClientNames:
         else:
             self.names[cid] = f"node-{cid}"
             if claimed:
-                log(WARNING, "node %s claims the client name %r of node %s: recorded as %s", cid, claimed, owner,
+                log(WARNING, "node %s claims the client name %s of node %s: recorded as %s", cid, claimed, owner,
                     self.names[cid])
         return self.names[cid]

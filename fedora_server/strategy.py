@@ -28,7 +28,7 @@ from flwr.server.client_proxy import ClientProxy
 from flwr.server.strategy import Strategy
 
 from common.algorithm.packing import PackingError, vector_from_npy
-from common.algorithm.report import ClientReport, ReportError, claimed_name
+from common.algorithm.report import ClientReport, ReportError, claimed_name, one_line
 from common.runs.config import to_json
 from common.runs.server import FederatedServer, sample_clients
 from fedora_server.names import ClientNames
@@ -120,8 +120,9 @@ class FedoraStrategy(Strategy):
         lost = [self.client_names.name_of(cid) for cid in self.sampled if cid not in answered]
         round_number = self.absolute_round(server_round)
         if failures or lost:
-            log(WARNING, "round %d: %d client(s) failed or timed out: %s (%s)", round_number,
-                len(lost), ", ".join(lost), "; ".join(str(f) for f in failures if not isinstance(f, tuple)))
+            errors = "; ".join(one_line(str(f)) for f in failures if not isinstance(f, tuple))  # may quote a client
+            log(WARNING, "round %d: %d client(s) failed or timed out: %s (%s)", round_number, len(lost),
+                ", ".join(lost), errors)
         line = self.server.complete_round(round_number, reports, lost + unreadable,
                                           time.monotonic() - self.round_started)
         for part in line.splitlines():
@@ -151,7 +152,7 @@ def to_client_report(name: str, cid: str, fit_res: FitRes, lengths: tuple[int, i
                                                                                     lengths)]
         return ClientReport.from_wire(vectors, fit_res.num_examples, fit_res.metrics)
     except Exception as error:
-        log(WARNING, "dropping the reply of %s (node %s), unreadable: %s", name, cid, error)
+        log(WARNING, "dropping the reply of %s (node %s), unreadable: %s", name, cid, one_line(str(error)))
         return None
 
 

@@ -8,16 +8,26 @@ from __future__ import annotations
 
 import logging
 import struct
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from flwr.common import Code, FitRes, Parameters, Status, ndarray_to_bytes, parameters_to_ndarrays
+from flwr.common import (
+    Code,
+    FitRes,
+    GetPropertiesRes,
+    Parameters,
+    Status,
+    ndarray_to_bytes,
+    parameters_to_ndarrays,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from common.algorithm.learner import initial_vectors
 from common.algorithm.packing import parameter_count
-from common.algorithm.report import METRIC_FIELDS, wire_key
+from common.algorithm.report import METRIC_FIELDS, is_usable_name, wire_key
 from common.runs.server import FederatedServer
 from fedora_server.strategy import FedoraStrategy
 from tests.test_strategy import SPEC, NamedProxy, make_strategy, reply
@@ -45,6 +55,22 @@ def with_tensors(sent: tuple[NamedProxy, FitRes], tensors: list[bytes]) -> tuple
     return proxy, fit_res
 
 
+@contextmanager
+def logged_messages() -> Iterator[list[str]]:
+    """Every message the strategy and the server log meanwhile (whatever their loggers' propagation)."""
+    messages: list[str] = []
+    handler = logging.Handler(logging.DEBUG)
+    handler.emit = lambda record: messages.append(record.getMessage())  # type: ignore[method-assign]
+    loggers = [logging.getLogger(name) for name in ("flwr", "fedora.server")]
+    for logger in loggers:
+        logger.addHandler(handler)
+    try:
+        yield messages
+    finally:
+        for logger in loggers:
+            logger.removeHandler(handler)
+
+
 def test_a_header_declaring_a_terabyte_drops_that_reply_not_the_round(tmp_path, caplog):
     """Before: np.load allocated what the header declared, and MemoryError (3.64 TiB) escaped aggregate_fit."""
     strategy = make_strategy(tmp_path)
@@ -59,12 +85,58 @@ def test_a_header_declaring_a_terabyte_drops_that_reply_not_the_round(tmp_path, 
     assert "dropping the reply of liar" in caplog.text and "shape (1000000000000,)" in caplog.text
 
 
+# --- client names: bounded where they enter, escaped where they are logged ----------------------------------
+
+BAD_NAMES = ["x" * 5_000_000, "evil\nround  9/9 | forged line", "a,b", "../up", "node-7", "caf\u00e9", "x" * 65]
+
+
+def test_an_unusable_client_name_is_replaced_by_the_node_id_and_never_splits_a_log_line(tmp_path):
+    """Before: a 5 MB name became a metrics.csv column and a name with a newline split the server's log line."""
+    strategy = make_strategy(tmp_path)
+    actor, critic = VECTORS
+    sent = [reply("honest", actor, critic, 1.0)]
+    for index, name in enumerate(BAD_NAMES):
+        sent.append(reply(name, actor, critic, 1.0))
+        sent[-1][0].cid = f"n{index}"
+    with logged_messages() as messages:
+        strategy.aggregate_fit(1, sent, [RuntimeError("client said:\nforged line")])
+    row = strategy.server.recorder.rows[-1]
+    assert row["clients_used"] == len(sent)
+    assert {key.split("/", 1)[1] for key in row if key.startswith("actor_weight/")} == \
+        {"honest", *(f"node-n{index}" for index in range(len(BAD_NAMES)))}
+    assert max(len(line) for line in (tmp_path / "metrics.csv").read_text().splitlines()) < 10_000
+    assert all("\n" not in message and len(message) < 1000 for message in messages), messages
+    assert sum("claims the client name" in message for message in messages) == len(BAD_NAMES)
+
+
+class PropertiesProxy(NamedProxy):
+    def __init__(self, cid: str, name: str) -> None:
+        super().__init__(cid)
+        self.name = name
+
+    def get_properties(self, *args, **kwargs) -> GetPropertiesRes:
+        return GetPropertiesRes(Status(Code.OK, ""), {"client-name": self.name})
+
+
+def test_an_unusable_name_a_node_answers_when_asked_is_replaced_too(tmp_path):
+    strategy = make_strategy(tmp_path)
+    strategy.learn_names([PropertiesProxy("n1", "a\nb"), PropertiesProxy("n2", "client-002")], 1)
+    actor, critic = VECTORS
+    sent = [reply("client-001", actor, critic, 1.0), reply("client-002", actor, critic, 1.0)]
+    sent[0][0].cid, sent[1][0].cid = "n1", "n2"
+    strategy.aggregate_fit(1, sent, [])
+    row = strategy.server.recorder.rows[-1]
+    assert {key.split("/", 1)[1] for key in row if key.startswith("actor_weight/")} == {"node-n1", "client-002"}
+
+
 # --- the property: random headers, shapes, dtypes, payloads and metrics --------------------------------------
 
 DESCRS = ["<f4", ">f4", "<f8", "<f2", "|u1", "<i4", "<i8", "|b1", "<c8", "<U4", "|S3", "|V8", "|O", "<M8[s]",
           [("a", "<f4"), ("b", "<i8")]]
 scalars = st.one_of(st.floats(), st.integers(min_value=-(10**400), max_value=10**400), st.booleans(),
                     st.text(max_size=12), st.binary(max_size=8))
+names = st.one_of(st.sampled_from(["a", "b", "honest", "node-honest", "x" * 65, "a\nb", "a,b", "../up"]),
+                  st.text(max_size=80))
 METRIC_KEYS = [wire_key(name) for name in METRIC_FIELDS] + ["actor-fingerprint", "critic-fingerprint", "other"]
 
 
@@ -91,8 +163,8 @@ def vector_bytes(draw, length: int) -> bytes:
 @st.composite
 def hostile_reply(draw, index: int) -> tuple[NamedProxy, FitRes]:
     actor, critic = VECTORS
-    proxy, fit_res = reply(draw(st.sampled_from(["a", "b", "honest"])), actor, critic,
-                           draw(st.floats(-1e300, 1e300)), size=draw(st.integers(-10, 10**30)))
+    proxy, fit_res = reply(draw(names), actor, critic, draw(st.floats(-1e300, 1e300)),
+                           size=draw(st.integers(-10, 10**400)))
     proxy.cid = f"node{index}"
     tensors = [draw(vector_bytes(length)) for length in LENGTHS]
     fit_res.parameters = Parameters(tensors=draw(st.sampled_from([tensors, tensors[:1], [*tensors, b""]])),
@@ -118,7 +190,9 @@ def test_any_replies_complete_the_round_and_the_weights_of_the_accepted_sum_to_o
     actor, critic = VECTORS
     strategy = FedoraStrategy(server)  # a fresh name registry each example
     strategy.connected = {"honest", *(proxy.cid for proxy, _ in hostile)}
-    parameters, _ = strategy.aggregate_fit(1, [reply("honest", actor, critic, 1.0), *hostile], [])
+    with logged_messages() as messages:
+        parameters, _ = strategy.aggregate_fit(1, [reply("honest", actor, critic, 1.0), *hostile], [])
+    assert all("\n" not in message and len(message) < 1000 for message in messages), messages
     assert parameters is not None
     new_actor, new_critic = parameters_to_ndarrays(parameters)
     assert new_actor.shape == (LENGTHS[0],) and new_critic.shape == (LENGTHS[1],)
@@ -126,6 +200,8 @@ def test_any_replies_complete_the_round_and_the_weights_of_the_accepted_sum_to_o
     row = strategy.server.recorder.rows[-1]
     assert row["clients_used"] + row["clients_dropped"] == count + 1
     assert "actor_weight/honest" in row  # the honest reply, first in, keeps its name and its place
+    recorded = {key.split("/", 1)[1] for key in row if "/" in key} | set(row["dropped_clients"].split())
+    assert all(is_usable_name(name) or name.startswith("node-") for name in recorded), recorded
     for kind in ("actor_weight", "critic_weight"):
         weights = [value for key, value in row.items() if key.startswith(f"{kind}/")]
         assert len(weights) == row["clients_used"] and abs(sum(weights) - 1.0) < 1e-9

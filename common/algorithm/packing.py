@@ -15,6 +15,8 @@ from numpy.lib.format import read_array_header_1_0, read_array_header_2_0, read_
 import torch
 from torch import nn
 
+from common.algorithm.report import shown
+
 PACKING_VERSION = 1
 
 
@@ -93,7 +95,7 @@ def _npy_header(stream: io.BytesIO) -> tuple[tuple[int, ...], np.dtype]:
 def check_vector(vector: np.ndarray, expected_length: int, fingerprint: str, expected_fingerprint: str) -> str | None:
     """Why ``vector`` cannot be used, or ``None`` if it can."""
     if fingerprint != expected_fingerprint:
-        return f"layout fingerprint {fingerprint!r} differs from {expected_fingerprint!r}"
+        return f"layout fingerprint {shown(fingerprint)} differs from {expected_fingerprint!r}"
     if vector.ndim != 1 or vector.shape[0] != expected_length:
         return f"length {vector.shape} differs from ({expected_length},)"
     if vector.dtype != np.float32:

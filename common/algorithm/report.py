@@ -10,10 +10,17 @@ the wire, the server's checks and metrics.csv follow from it.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+
+
+# A client's name becomes a metrics.csv column, a checkpoint key, a log word and (on its host) a file name.
+CLIENT_NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")
+CLIENT_NAME_RULE = "1 to 64 of A-Z a-z 0-9 . _ -, not starting with 'node-'"
+RESERVED_PREFIX = "node-"  # the server names a node without a usable name node-<id>
 
 
 class ReportError(ValueError):
@@ -79,7 +86,7 @@ class ClientReport:
         values = {name: _number(metrics, name) for name in METRIC_FIELDS}
         return cls(
             name=claimed_name(metrics),
-            dataset_size=int(num_examples),
+            dataset_size=_dataset_size(num_examples),
             update=LocalUpdate(parameters[0], parameters[1], LocalMetrics(**values)),  # type: ignore[arg-type]
             actor_fingerprint=_text(metrics, "actor-fingerprint"),
             critic_fingerprint=_text(metrics, "critic-fingerprint"),
@@ -92,14 +99,40 @@ def claimed_name(metrics: Mapping[str, object]) -> str:
     return name if isinstance(name, str) else ""
 
 
+def is_usable_name(name: str) -> bool:
+    return CLIENT_NAME.fullmatch(name) is not None and not name.startswith(RESERVED_PREFIX)
+
+
+def shown(value: object, limit: int = 60) -> str:
+    """A client-sent ``value`` as a log line or an error message may show it: repr-escaped (no newline or
+    control character survives), cut to ``limit`` characters."""
+    return _cut(repr(value), limit)
+
+
+def one_line(text: str, limit: int = 300) -> str:
+    """A message that may quote a client: escaped like a repr's inside, cut to ``limit`` characters."""
+    return _cut(repr(text)[1:-1], limit)
+
+
+def _cut(text: str, limit: int) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def wire_key(field_name: str) -> str:
     return field_name.replace("_", "-")
+
+
+def _dataset_size(num_examples: object) -> int:
+    """|D_i| as Flower sends it, an int64; whether it is positive and plausible is the server's check."""
+    if isinstance(num_examples, bool) or not isinstance(num_examples, int) or abs(num_examples) >= 2**63:
+        raise ReportError(f"num_examples = {shown(num_examples)} is not a 64-bit integer")
+    return num_examples
 
 
 def _text(metrics: Mapping[str, object], key: str) -> str:
     value = metrics.get(key)
     if not isinstance(value, str):
-        raise ReportError(f"metrics: field '{key}' = {value!r} is not a string")
+        raise ReportError(f"metrics: field '{key}' = {shown(value)} is not a string")
     return value
 
 
@@ -107,9 +140,9 @@ def _number(metrics: Mapping[str, object], name: str) -> float | int:
     key = wire_key(name)
     value = metrics.get(key)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ReportError(f"metrics: field '{key}' = {value!r} is not a number")
+        raise ReportError(f"metrics: field '{key}' = {shown(value)} is not a number")
     if _METRIC_TYPES[name] is int and not float(value).is_integer():
-        raise ReportError(f"metrics: field '{key}' = {value!r} is not an integer")
+        raise ReportError(f"metrics: field '{key}' = {shown(value)} is not an integer")
     return _METRIC_TYPES[name](value)  # finiteness is the server's check, so that it can name the client
 
 
