@@ -30,14 +30,17 @@ from minari.data_collector import EpisodeBuffer
 
 from common.data.transitions import (
     DATASET_FIELDS,
+    FLAG_FIELDS,
     DatasetError,
     TransitionDataset,
+    check_flags,
     load_npz,
     validate,
 )
 from common.data.provenance import PROVENANCE_FILE
 from common.files import staged_directory, write_json
 
+MAX_COMPRESSION = 1000  # declared bytes per stored byte a compressed HDF5 dataset may claim (gzip's limit is ~1032)
 # One episode as collected or stored: observations [T+1], actions, rewards, terminations, truncations [T].
 Episode = dict[str, np.ndarray]
 
@@ -185,12 +188,25 @@ def _load_minari_hdf5(file_path: Path) -> TransitionDataset:
                 for key in ("observations", "actions", "rewards", "terminations", "truncations"):
                     if group.links.exists(key.encode()):
                         stored = h5py.h5d.open(group, key.encode())
+                        check_declared_size(stored, file_path, f"{name}/{key}")
                         episode[key] = np.empty(stored.shape, dtype=stored.dtype)
                         stored.read(h5py.h5s.ALL, h5py.h5s.ALL, episode[key])
                 episodes.append(episode)
     except (OSError, KeyError, ValueError) as error:
         raise DatasetError(f"{file_path}: not a readable HDF5 file ({error})") from None
     return episodes_to_dataset(episodes, str(file_path))
+
+
+def check_declared_size(stored: h5py.h5d.DatasetID, path: Path, field: str) -> None:
+    """Before reading: a dataset's declared shape must be backed by the data the file holds (an 8 KB file can
+    declare (10^10, 11) float64 over unwritten chunks, and reading it would allocate 820 GiB). Compressed data
+    may hold up to ``MAX_COMPRESSION`` times its stored bytes (plus 16 MiB, a cost any read may have)."""
+    declared = int(np.prod(stored.shape, dtype=object)) * stored.dtype.itemsize
+    held = stored.get_storage_size()
+    compressed = stored.get_create_plist().get_nfilters() > 0
+    if declared > (held * MAX_COMPRESSION + 2**24 if compressed else held):
+        raise DatasetError(f"{path}: field '{field}' declares shape {stored.shape} {stored.dtype} "
+                           f"({declared:,} bytes) but the file holds {held:,} bytes of it")
 
 
 def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
@@ -205,9 +221,10 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
         with h5py.File(path, "r") as file:
             if any(k.startswith("episode_") for k in file.keys()):
                 return _load_minari_hdf5(path)  # a Minari main_data.hdf5 named directly
-            arrays = {
-                key: file[key][()] for key in DATASET_FIELDS if key in file and isinstance(file[key], h5py.Dataset)
-            }
+            stored = {key: file[key] for key in DATASET_FIELDS if key in file and isinstance(file[key], h5py.Dataset)}
+            for key, dataset in stored.items():
+                check_declared_size(dataset.id, path, key)
+            arrays = {key: dataset[()] for key, dataset in stored.items()}
     except OSError as error:
         raise DatasetError(f"{path}: not a readable HDF5 file ({error})") from None
     for field, value in arrays.items():
@@ -226,6 +243,8 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
     for field in ("observations", "actions", "terminals", "timeouts"):
         if len(arrays[field]) != n:
             raise DatasetError(f"{path}: field '{field}' has {len(arrays[field])} rows but 'rewards' has {n}")
+    for field in FLAG_FIELDS:
+        check_flags(np.asarray(arrays[field]), field, str(path))  # before the cast: b"False" would become True
     terminals = np.asarray(arrays["terminals"]).astype(bool)
     timeouts = np.asarray(arrays["timeouts"]).astype(bool)
     successor_unknown = timeouts & ~terminals

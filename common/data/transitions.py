@@ -16,6 +16,7 @@ import numpy as np
 from common.files import write_with
 
 DATASET_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+FLAG_FIELDS = ("terminals", "timeouts")
 
 
 class DatasetError(ValueError):
@@ -72,10 +73,9 @@ def validate(arrays: dict[str, np.ndarray], source: str) -> TransitionDataset:
             raise DatasetError(f"{source}: field '{field}' has shape {value.shape}, expected {ndim} dimension(s)")
         if value.shape[0] != n:
             raise DatasetError(f"{source}: field '{field}' has {value.shape[0]} rows but 'rewards' has {n}")
-        if not np.issubdtype(value.dtype, np.number) and value.dtype != np.bool_:
-            raise DatasetError(f"{source}: field '{field}' has non-numeric dtype {value.dtype}")
-        if not np.all(np.isfinite(value.astype(np.float64))):
-            raise DatasetError(f"{source}: field '{field}' contains NaN or Inf")
+        check_real_numbers(value, field, source)
+        if field in FLAG_FIELDS:
+            check_flags(value, field, source)
     if n == 0:
         raise DatasetError(f"{source}: field 'rewards' is empty; a dataset needs at least one transition")
     if arrays["observations"].shape[1] != arrays["next_observations"].shape[1]:
@@ -83,14 +83,42 @@ def validate(arrays: dict[str, np.ndarray], source: str) -> TransitionDataset:
             f"{source}: field 'next_observations' has width {arrays['next_observations'].shape[1]}, "
             f"expected {arrays['observations'].shape[1]} like 'observations'"
         )
-    return TransitionDataset(
-        observations=np.asarray(arrays["observations"], dtype=np.float32),
-        actions=np.asarray(arrays["actions"], dtype=np.float32),
-        rewards=np.asarray(arrays["rewards"], dtype=np.float32),
-        next_observations=np.asarray(arrays["next_observations"], dtype=np.float32),
-        terminals=np.asarray(arrays["terminals"], dtype=np.float32),
-        timeouts=np.asarray(arrays["timeouts"], dtype=np.float32),
-    )
+    with np.errstate(over="ignore"):  # an overflow is the finiteness check's to report, not numpy's warning
+        stored = {field: np.asarray(arrays[field], dtype=np.float32) for field in DATASET_FIELDS}
+    for field, value in stored.items():  # in the stored dtype: float64 1e300 passes as float64, is inf as float32
+        bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(axis=1))
+        if len(bad):
+            original = np.asarray(arrays[field])[bad[0]]
+            raise DatasetError(f"{source}: field '{field}' contains NaN or Inf as float32 (row {bad[0]}: "
+                               f"{np.array2string(np.asarray(original), threshold=6)})")
+    return TransitionDataset(**stored)
+
+
+def check_real_numbers(value: np.ndarray, field: str, source: str) -> None:
+    """Real numbers only: bool, integers or floats (complex, dates, strings and bytes are refused, not cast)."""
+    if value.dtype.kind not in "biuf":
+        raise DatasetError(f"{source}: field '{field}' has dtype {value.dtype}; expected real numbers "
+                           "(bool, integer or float)")
+
+
+def check_flags(value: np.ndarray, field: str, source: str) -> None:
+    """``terminals`` / ``timeouts``: bool, or numbers that are all 0 or 1 (bytes b'False' would cast to True)."""
+    check_real_numbers(value, field, source)
+    if value.dtype.kind != "b":
+        bad = np.flatnonzero((value != 0) & (value != 1))
+        if len(bad):
+            raise DatasetError(f"{source}: field '{field}' holds {value[bad[0]].item()!r} at row {bad[0]}; a flag must be "
+                               "bool, 0 or 1")
+
+
+def check_action_bounds(dataset: TransitionDataset, low: np.ndarray, high: np.ndarray, source: str) -> None:
+    """Every action inside the task's action space (to float32 rounding): outside it, no policy could act so."""
+    slack = 1e-5 * np.maximum(1.0, np.abs(high - low))
+    outside = (dataset.actions < low - slack) | (dataset.actions > high + slack)
+    if outside.any():
+        row, column = np.argwhere(outside)[0]
+        raise DatasetError(f"{source}: field 'actions' holds {dataset.actions[row, column]:g} at row {row}, column "
+                           f"{column}, outside the task's action bounds [{low[column]:g}, {high[column]:g}]")
 
 
 def load_npz(path: str | Path) -> TransitionDataset:

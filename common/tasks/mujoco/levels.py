@@ -39,7 +39,7 @@ from common.data.provenance import (
     read_provenance,
     simulator_versions,
 )
-from common.data.transitions import DATASET_FIELDS, DatasetError, TransitionDataset, validate
+from common.data.transitions import DATASET_FIELDS, DatasetError, TransitionDataset, check_action_bounds, validate
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,
@@ -381,6 +381,7 @@ def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
     if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
         raise DatasetError(f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
                            f"{obs_dim} and {action_dim}")
+    check_action_bounds(dataset, env.action_space.low, env.action_space.high, source)
 
 
 def _client_sizes(counts: Mapping[str, int], sizes: int | Sequence[int]) -> list[int]:
