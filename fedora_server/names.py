@@ -34,8 +34,8 @@ class ClientNames:
 
     def record(self, cid: str, claimed: str, connected: Collection[str]) -> str:
         """The name recorded for node ``cid``: the one it claims, unless that is unusable or another node of
-        ``connected`` holds it (then ``node-<id>``). A restarted SuperNode comes back with a new node id; its name passes to it once
-        the old node is gone."""
+        ``connected`` holds it (then ``node-<id>``). A restarted SuperNode comes back with a new node id; its
+        name passes to it once the old node is gone."""
         if cid in self.names:
             return self.names[cid]
         if claimed and not is_usable_name(claimed):

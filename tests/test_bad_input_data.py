@@ -65,7 +65,8 @@ def actions_outside_bounds() -> np.ndarray:
 
 
 BAD_FIELDS = {
-    "float64 reward 1e300": ("rewards", huge_reward, r"field 'rewards' contains NaN or Inf as float32 \(row 7: 1\.e\+300"),
+    "float64 reward 1e300": ("rewards", huge_reward,
+                             r"field 'rewards' contains NaN or Inf as float32 \(row 7: 1\.e\+300"),
     "terminals as bytes": ("terminals", terminals_as_bytes, r"field 'terminals' has dtype \|S5; expected real numbers"),
     "complex observations": ("observations", lambda: hopper_arrays()["observations"].astype(np.complex64),
                              r"field 'observations' has dtype complex64; expected real numbers"),

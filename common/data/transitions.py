@@ -106,9 +106,11 @@ def check_flags(value: np.ndarray, field: str, source: str) -> None:
     check_real_numbers(value, field, source)
     if value.dtype.kind != "b":
         bad = np.flatnonzero((value != 0) & (value != 1))
+        if len(bad) and not np.isfinite(value[bad[0]]):
+            raise DatasetError(f"{source}: field '{field}' contains NaN or Inf (row {bad[0]})")
         if len(bad):
-            raise DatasetError(f"{source}: field '{field}' holds {value[bad[0]].item()!r} at row {bad[0]}; a flag must be "
-                               "bool, 0 or 1")
+            raise DatasetError(f"{source}: field '{field}' holds {value[bad[0]].item()!r} at row {bad[0]}; a flag "
+                               "must be bool, 0 or 1")
 
 
 def check_action_bounds(dataset: TransitionDataset, low: np.ndarray, high: np.ndarray, source: str) -> None:
