@@ -109,6 +109,7 @@ class BatchedLearner:
             raise ValueError(f"precision {precision!r}; expected one of {', '.join(PRECISIONS)}")
         self.spec, self.objective, self.device, self.precision = spec, objective, device, precision
         self.count = len(datasets)
+        self.action_scale = spec.action_scale().to(device)
         self.actor_lr, self.critic_lr = actor_lr, critic_lr
         states = list(states) if states is not None else [None] * self.count
         # A client without saved state starts as its LocalLearner would (same seed, same initial networks).
@@ -286,7 +287,7 @@ class BatchedLearner:
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: list[bool]) -> torch.Tensor:
         with self.autocast():
-            return critic_target(self.objective, self.spec.max_action, r, s2, done, self.target_noise(active),
+            return critic_target(self.objective, self.action_scale, r, s2, done, self.target_noise(active),
                                  functools.partial(self.act, self.target_actor),
                                  functools.partial(self.twin, self.target_critic),
                                  functools.partial(self.twin, self.federated_critic))
@@ -327,7 +328,7 @@ class BatchedLearner:
 
     def act(self, actor: StackedMLP, observations: torch.Tensor) -> torch.Tensor:
         """pi(s) of every client in float32: [C, B, act]."""
-        return (self.spec.max_action * torch.tanh(actor.forward(observations))).float()
+        return self.action_scale(actor.forward(observations)).float()
 
     def twin(self, critic: StackedMLP, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Both heads of every client in float32: [C, 2, B]."""

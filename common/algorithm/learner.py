@@ -9,7 +9,9 @@ networks, optimisers, sampling and round. The same learner, with the switches of
 from __future__ import annotations
 
 import copy
+import hashlib
 import io
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +21,7 @@ import torch
 from common.algorithm.adam import FusedAdam
 from common.algorithm.device import subnormals_flushed
 from common.algorithm.losses import LocalObjective, actor_loss, critic_loss, critic_target, decayed, policy_value
-from common.algorithm.networks import Actor, TwinCritic
+from common.algorithm.networks import ActionScale, Actor, TwinCritic
 from common.algorithm.packing import layout_fingerprint, pack, unpack_into
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
@@ -33,18 +35,56 @@ class ModelSpec:
     action_dim: int
     max_action: float
     hidden_sizes: tuple[int, ...]
+    # Per-dimension bounds; None: the one symmetric bound [-max_action, max_action] on every dimension.
+    action_low: tuple[float, ...] | None = None
+    action_high: tuple[float, ...] | None = None
+
+    @classmethod
+    def bounded(cls, obs_dim: int, low: Sequence[float], high: Sequence[float],
+                hidden_sizes: tuple[int, ...]) -> ModelSpec:
+        """The spec for the box [low, high]; a symmetric box with one bound is the scalar ``max_action`` spec
+        (the same networks, numbers and fingerprints as always)."""
+        low_t, high_t = tuple(float(v) for v in low), tuple(float(v) for v in high)
+        if len(low_t) != len(high_t) or not low_t or any(not lo < hi for lo, hi in zip(low_t, high_t)):
+            raise ValueError(f"action bounds low={list(low_t)}, high={list(high_t)}: expected two lists of one "
+                             "length with low < high on every dimension")
+        max_action = max(max(abs(v) for v in low_t), max(abs(v) for v in high_t))
+        if all(lo == -max_action and hi == max_action for lo, hi in zip(low_t, high_t)):
+            return cls(obs_dim, len(low_t), max_action, tuple(hidden_sizes))
+        return cls(obs_dim, len(low_t), max_action, tuple(hidden_sizes), low_t, high_t)
+
+    @property
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(low, high), one per action dimension."""
+        if self.action_low is None or self.action_high is None:
+            return (-self.max_action,) * self.action_dim, (self.max_action,) * self.action_dim
+        return self.action_low, self.action_high
+
+    def action_scale(self) -> ActionScale:
+        return ActionScale(self.max_action, self.action_low, self.action_high)
 
     def actor(self) -> Actor:
-        return Actor(self.obs_dim, self.action_dim, self.hidden_sizes, self.max_action)
+        return Actor(self.obs_dim, self.action_dim, self.hidden_sizes, self.max_action, self.action_low,
+                     self.action_high)
 
     def critic(self) -> TwinCritic:
         return TwinCritic(self.obs_dim, self.action_dim, self.hidden_sizes)
 
     def actor_fingerprint(self) -> str:
-        return layout_fingerprint("actor", self.obs_dim, self.action_dim, self.hidden_sizes, self.actor())
+        return layout_fingerprint("actor", self.obs_dim, self.action_dim, self.hidden_sizes, self.actor()) + \
+            self._bounds_tag()
 
     def critic_fingerprint(self) -> str:
-        return layout_fingerprint("critic", self.obs_dim, self.action_dim, self.hidden_sizes, self.critic())
+        return layout_fingerprint("critic", self.obs_dim, self.action_dim, self.hidden_sizes, self.critic()) + \
+            self._bounds_tag()
+
+    def _bounds_tag(self) -> str:
+        """Per-dimension bounds change what the networks mean, so both ends must agree on them too; the
+        symmetric scalar bound adds nothing (fingerprints of existing checkpoints stay valid)."""
+        if self.action_low is None or self.action_high is None:
+            return ""
+        digest = hashlib.sha256(repr((self.action_low, self.action_high)).encode()).hexdigest()[:8]
+        return f"/bounds{digest}"
 
 
 def initial_vectors(spec: ModelSpec, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,6 +139,7 @@ class LocalLearner:
         torch.manual_seed(seed)
         self.actor = spec.actor().to(device)
         self.critic = spec.critic().to(device)
+        self.action_scale = spec.action_scale().to(device)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         # Frozen copies of this round's pi_fed, Q_fed and of pi_prev; reloaded in place each round.
@@ -185,7 +226,7 @@ class LocalLearner:
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         noise = torch.randn(s2.shape[0], self.spec.action_dim, generator=self.generator, device=self.device)
-        return critic_target(self.objective, self.spec.max_action, r, s2, done, noise, self.target_actor,
+        return critic_target(self.objective, self.action_scale, r, s2, done, noise, self.target_actor,
                              self.target_critic, self.federated_critic)
 
     def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,

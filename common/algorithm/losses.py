@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from common.algorithm.networks import ActionScale
+
 Policy = Callable[[torch.Tensor], torch.Tensor]  # s [..., B, obs] -> pi(s) [..., B, act]
 TwinQ = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (s, a) -> both heads [..., 2, B]
 
@@ -39,13 +41,14 @@ class LocalObjective:
     batch_size: int
 
 
-def critic_target(objective: LocalObjective, max_action: float, r: torch.Tensor, s2: torch.Tensor,
+def critic_target(objective: LocalObjective, bounds: ActionScale, r: torch.Tensor, s2: torch.Tensor,
                   done: torch.Tensor, noise: torch.Tensor, target_actor: Policy, target_critic: TwinQ,
                   federated_critic: TwinQ) -> torch.Tensor:
     """r + gamma (1 - d) Q~(s', a~), a~ TD3's smoothed target action (``noise`` standard normal);
-    Q~ = max(min target twin, min federated twin) when optimistic, the min target twin otherwise."""
-    noise = (noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip) * max_action
-    next_actions = (target_actor(s2) + noise).clamp(-max_action, max_action)
+    Q~ = max(min target twin, min federated twin) when optimistic, the min target twin otherwise. The noise
+    is in units of each dimension's half range and a~ is clamped to the bounds."""
+    noise = bounds.scale((noise * objective.policy_noise).clamp(-objective.noise_clip, objective.noise_clip))
+    next_actions = bounds.clamp(target_actor(s2) + noise)
     next_value = target_critic(s2, next_actions).min(dim=-2).values
     if objective.optimistic_critic:
         next_value = torch.maximum(next_value, federated_critic(s2, next_actions).min(dim=-2).values)

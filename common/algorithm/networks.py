@@ -18,16 +18,53 @@ def mlp(in_dim: int, hidden_sizes: tuple[int, ...], out_dim: int) -> nn.Sequenti
     return nn.Sequential(*layers)
 
 
-class Actor(nn.Module):
-    """Deterministic policy s -> a, tanh-squashed and scaled to the symmetric action bound."""
+class ActionScale(nn.Module):
+    """Where tanh's (-1, 1) lands: a = center + half_range * tanh(x), per action dimension.
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...], max_action: float) -> None:
+    With no ``low``/``high`` the bound is TD3's one symmetric scalar, and every operation is TD3's own
+    scalar one (``max_action * tanh``, ``clamp(-max_action, max_action)``): those numbers stay bitwise
+    what they were before per-dimension bounds existed. The bounds are non-persistent buffers: they move
+    with ``.to(device)`` but are not in the state dict, so never in a packed vector or a learner's state."""
+
+    def __init__(self, max_action: float, low: tuple[float, ...] | None = None,
+                 high: tuple[float, ...] | None = None) -> None:
+        super().__init__()
+        self.max_action = max_action
+        self.symmetric = low is None or high is None
+        if low is not None and high is not None:
+            low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
+            for name, value in (("low", low_t), ("high", high_t), ("center", (high_t + low_t) / 2),
+                                ("half_range", (high_t - low_t) / 2)):
+                self.register_buffer(name, value, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The unbounded network output -> an action within the bounds."""
+        if self.symmetric:
+            return self.max_action * torch.tanh(x)
+        return self.center + self.half_range * torch.tanh(x)
+
+    def scale(self, noise: torch.Tensor) -> torch.Tensor:
+        """Noise in units of the half range (TD3's policy noise is relative to max_action)."""
+        return noise * (self.max_action if self.symmetric else self.half_range)
+
+    def clamp(self, actions: torch.Tensor) -> torch.Tensor:
+        if self.symmetric:
+            return actions.clamp(-self.max_action, self.max_action)
+        return torch.clamp(actions, self.low, self.high)
+
+
+class Actor(nn.Module):
+    """Deterministic policy s -> a, tanh-squashed and scaled to the action bounds (see :class:`ActionScale`)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...], max_action: float,
+                 action_low: tuple[float, ...] | None = None, action_high: tuple[float, ...] | None = None) -> None:
         super().__init__()
         self.net = mlp(obs_dim, hidden_sizes, action_dim)
         self.max_action = max_action
+        self.bounds = ActionScale(max_action, action_low, action_high)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return self.max_action * torch.tanh(self.net(observations))
+        return self.bounds(self.net(observations))
 
     def last_layers(self, count: int) -> list[nn.Linear]:
         """The last ``count`` linear layers: the client-specific part when the actor is split (HDAFL)."""
