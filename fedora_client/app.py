@@ -4,8 +4,9 @@ The client learns the experiment (the algorithm and its hyper-parameters) from t
 config, and everything about its own host from its SuperNode's ``node_config``, or else from its
 environment; never from the server:
 
-* ``dataset-path``: its ``.npz`` file; or ``partition-id`` (simulation) with ``partition-dir`` /
-  ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host;
+* ``dataset-path``: its dataset: an ``.npz`` file, a D4RL-style ``.hdf5`` file or a Minari dataset directory; or ``partition-id`` (simulation) with ``partition-dir`` /
+  ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host (task offline:
+  the partition-id'th ``[name, path]`` of ``$FEDORA_CLIENT_DATASETS``);
 * ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run);
 * ``device`` / ``$FEDORA_DEVICE`` (cpu, cuda or auto; default cpu) and ``torch-threads`` /
   ``$FEDORA_TORCH_THREADS`` (default 1);
@@ -17,6 +18,7 @@ environment; never from the server:
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import time
@@ -68,7 +70,8 @@ class FedoraClient(NumPyClient):
     def __init__(self, context: Context) -> None:
         self.context = context
         self.node_config = dict(context.node_config)
-        self.name = str(self.node_config.get("client-name") or client_name(int(self.node_config.get("partition-id", 0))))
+        self.name = str(self.node_config.get("client-name") or self.own_dataset()[0]
+                        or client_name(int(self.node_config.get("partition-id", 0))))
 
     def get_properties(self, config: dict) -> dict:
         """The server orders clients by name when it samples them."""
@@ -106,9 +109,20 @@ class FedoraClient(NumPyClient):
         value = self.node_config.get(key) or os.environ.get("FEDORA_" + key.upper().replace("-", "_"))
         return str(value) if value else default
 
+    def own_dataset(self) -> tuple[str, str]:
+        """(name, path) of a simulated client of task offline: the partition-id'th of $FEDORA_CLIENT_DATASETS;
+        ("", "") for any other client."""
+        listed = os.environ.get("FEDORA_CLIENT_DATASETS")
+        if not listed or "partition-id" not in self.node_config:
+            return "", ""
+        name, path = json.loads(listed)[int(self.node_config["partition-id"])]
+        return str(name), str(path)
+
     def dataset_path(self) -> Path:
         if self.node_config.get("dataset-path"):
             return Path(str(self.node_config["dataset-path"])).expanduser()
+        if self.own_dataset()[1]:
+            return Path(self.own_dataset()[1])
         directory = self.host_setting("partition-dir", "")
         if not directory or "partition-id" not in self.node_config:
             raise ValueError(f"{self.name}: the node config names no dataset-path, nor a partition-id with a "

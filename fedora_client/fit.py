@@ -9,8 +9,11 @@ import torch
 from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner, ModelSpec
 from common.algorithm.report import ClientReport
-from common.data.transitions import check_matches_model, load_npz
+from common.data.formats import load_source
+from common.data.transitions import TransitionDataset, check_matches_model
 from common.runs.config import from_json, local_steps, objective
+from common.runs.offline import check_client_dataset
+from common.tasks.offline import OFFLINE
 from common.seeds import client_seed
 from fedora_client.task import FitResult, FitTask
 
@@ -31,12 +34,13 @@ class Clock:
 def run_fit(task: FitTask) -> FitResult:
     clock = Clock()
     experiment = from_json(str(task.config["experiment"]))
-    dataset = load_npz(task.dataset_path)
+    dataset = load_source(task.dataset_path)  # .npz, D4RL HDF5 or a Minari dataset directory
     check_matches_model(dataset, int(task.config["obs-dim"]), int(task.config["action-dim"]), task.dataset_path)
     clock.mark("dataset")
     torch.set_num_threads(task.torch_threads)
-    spec = ModelSpec(dataset.obs_dim, dataset.action_dim, float(task.config["max-action"]),
-                     tuple(experiment.hidden_sizes))
+    spec = model_spec(task.config, dataset, tuple(experiment.hidden_sizes))
+    if experiment.task == OFFLINE:  # the user's own data: every action within the run's bounds
+        check_client_dataset(dataset, task.dataset_path, spec.obs_dim, *spec.bounds)
     expected = (spec.actor_fingerprint(), spec.critic_fingerprint())
     if (task.config["actor-fingerprint"], task.config["critic-fingerprint"]) != expected:
         raise ValueError(f"{task.name}: server model layout {task.config['actor-fingerprint']}, "
@@ -55,3 +59,11 @@ def run_fit(task: FitTask) -> FitResult:
     clock.mark("state serialized")
     report = ClientReport(task.name, len(dataset), update, *expected)
     return FitResult(report.to_wire(), state, clock.steps)
+
+
+def model_spec(config: dict, dataset: TransitionDataset, hidden_sizes: tuple[int, ...]) -> ModelSpec:
+    """The server's model: its per-dimension bounds when it sends them, else its one symmetric bound."""
+    if "action-low" in config:
+        low, high = ([float(v) for v in str(config[key]).split(",")] for key in ("action-low", "action-high"))
+        return ModelSpec.bounded(dataset.obs_dim, low, high, hidden_sizes)
+    return ModelSpec(dataset.obs_dim, dataset.action_dim, float(config["max-action"]), hidden_sizes)

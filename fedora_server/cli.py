@@ -48,6 +48,7 @@ from common.runs.experiment import load_experiment, plan_runs, run_experiment, r
 from common.runs.recorder import write_resolved_config
 from common.runs.results import results_table, update_readme, write_report
 from common.runs.rundir import new_run_dir
+from common.runs.offline import complete_spaces, run_task, server_view
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour, normalized_score
 from common.tasks.citylearn import CityLearnTask
@@ -178,10 +179,10 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"{run_dir} already finished all {config.rounds} rounds")
             return print_summary(config, run_dir)
     else:
-        config = resolved_data_dir(load_config(args.config, args.overrides))
+        config = complete_spaces(resolved_data_dir(load_config(args.config, args.overrides)))
         check_runnable(config)  # before a run directory exists
         run_dir = new_run_dir(config)
-        config_file = write_resolved_config(run_dir, config)
+        config_file = write_resolved_config(run_dir, server_view(config))  # task offline: no client path in it
     print(f"run directory: {run_dir}", flush=True)
     status = execute_run(config, run_dir, config_file, RunConsole(config.rounds, run_dir / "logs" / "flower.log",
                                                                   args.verbose), args.processes, args.timeout)
@@ -291,11 +292,14 @@ def print_summary(config: ExperimentConfig, run_dir: Path) -> int:
         print(f"run directory: {run_dir}")
         return 1
     print(f"\n{config.algorithm} on {config.task}: {summary['rounds']} rounds in {summary['wall_time_s']:.0f} s")
+    if summary.get("evaluated_online") is False:
+        print(f"{summary['evaluation']}; exported policy: {run_dir / 'policy.npz'}\nrun directory: {run_dir}")
+        return 0
     policy = "federated policy" if config.federated else "policy"
     print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
           f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
           f"{summary['final_normalized_score']:.1f}")
-    if get_task(config.task).reports_success:
+    if run_task(config).reports_success:
         print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
     if summary.get("clients_never_used"):
         print(f"clients that never took part: {', '.join(summary['clients_never_used'])}")

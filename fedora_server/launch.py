@@ -33,6 +33,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
 from common.data.partitions import client_dataset_path, client_name
+from common.runs.offline import client_files
 from common.files import write_json
 from common.runs.config import ExperimentConfig, run_config_defaults
 
@@ -208,8 +209,12 @@ def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str,
 def host_settings(config: ExperimentConfig, partition: Path) -> dict[str, str]:
     """What this host tells the ClientApps it runs: the device, threads and data the launcher's config names
     (a ClientApp takes them from its node config or environment, never from the server's config)."""
-    return {"FEDORA_DEVICE": config.device, "FEDORA_TORCH_THREADS": str(config.torch_threads),
-            "FEDORA_PARTITION_DIR": str(partition)}
+    settings = {"FEDORA_DEVICE": config.device, "FEDORA_TORCH_THREADS": str(config.torch_threads),
+                "FEDORA_PARTITION_DIR": str(partition)}
+    if config.client_datasets:  # task offline: simulated client k reads the k-th file, under its own name
+        settings["FEDORA_CLIENT_DATASETS"] = json.dumps([[name, str(path.resolve())]
+                                                         for name, path in client_files(config).items()])
+    return settings
 
 
 def make_loopback_certificates(directory: Path) -> Path:
@@ -286,6 +291,9 @@ def start_supernode(group: ProcessGroup, federation: Federation, index: int, nod
 
 def node_config_for(config: ExperimentConfig, partition: Path, index: int, state_dir: Path) -> str:
     """What a SuperNode tells its ClientApp: where its private data is, its name, where to keep its state."""
+    if config.client_datasets:  # task offline: the client's own file, in its own format
+        name, path = list(client_files(config).items())[index]
+        return f"dataset-path='{path.resolve()}' client-name='{name}' state-dir='{state_dir}'"
     dataset = client_dataset_path(partition, index)
     return f"dataset-path='{dataset}' client-name='{client_name(index)}' state-dir='{state_dir}'"
 

@@ -48,6 +48,9 @@ class FedoraStrategy(Strategy):
             "critic-fingerprint": server.fingerprints[1],
             "run-key": server.run_key,
         }
+        if server.spec.action_low is not None and server.spec.action_high is not None:  # per-dimension bounds
+            self.fit_config["action-low"] = ",".join(repr(v) for v in server.spec.action_low)
+            self.fit_config["action-high"] = ",".join(repr(v) for v in server.spec.action_high)
         self.round_started = time.monotonic()
         self.sampled: list[str] = []  # node ids asked to fit this round
         self.names: dict[str, str] = {}  # node id -> the client name recorded for it

@@ -114,6 +114,15 @@ class ExperimentConfig:
     parallel_clients: int = 2  # simulation: clients trained at the same time
     output_dir: str = "runs"
 
+    # --- task: offline (your own data, no simulator; see docs/own-data.md) ---
+    observation_dim: int = 0  # 0 = from the clients' files (where the launcher can read them)
+    action_low: tuple[float, ...] = ()  # per-dimension bounds; () = from a Minari dataset's action space
+    action_high: tuple[float, ...] = ()
+    client_datasets: dict[str, str] = field(default_factory=dict)  # client name -> .npz, D4RL .hdf5 or Minari dir
+    eval_env: str = ""  # a gymnasium id or module:Class for online evaluation; "" = not evaluated online
+    eval_env_kwargs: dict[str, Any] = field(default_factory=dict)
+    reference_returns: tuple[float, ...] = ()  # (random, expert) returns for a normalized score; () = none
+
     @property
     def federated(self) -> bool:
         return self.algorithm in FEDERATED_ALGORITHMS
@@ -189,20 +198,39 @@ def _coerce(name: str, value: Any, source: str) -> Any:
             return converted
         if target is str:
             return str(value)
+        if typing.get_origin(target) is tuple and typing.get_args(target)[0] is float:
+            return _coerce_floats(value)
         if typing.get_origin(target) is tuple:
             if isinstance(value, str):
                 value = [int(part) for part in value.replace("x", ",").split(",") if part.strip()]
             return tuple(_coerce_int(v) for v in value)
         if typing.get_origin(target) is dict:
             if isinstance(value, str):
-                value = yaml.safe_load(value)
+                value = yaml.safe_load(value) if value.strip() else {}
             if not isinstance(value, dict):
                 raise TypeError
+            kind = typing.get_args(target)[1]
+            if kind is str:
+                return {str(k): str(v) for k, v in value.items()}
+            if kind is Any:
+                return {str(k): v for k, v in value.items()}
             return {str(k): _coerce_int(v) for k, v in value.items()}
     except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{source}: field '{name}' = {value!r} is not a valid {declared} (finite, and integers "
                           "below 2**31)") from None
     raise ConfigError(f"{source}: field '{name}' has an unsupported type {declared}")
+
+
+def _coerce_floats(value: Any) -> tuple[float, ...]:
+    if isinstance(value, str):
+        value = yaml.safe_load(value) if value.strip().startswith("[") else \
+            [part for part in value.split(",") if part.strip()]
+    if isinstance(value, (int, float)) or not all(not isinstance(v, bool) for v in value):
+        raise TypeError
+    floats = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in floats):
+        raise TypeError
+    return floats
 
 
 def _coerce_int(value: Any) -> int:
@@ -271,8 +299,10 @@ def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfi
     for name, default in preset.items():
         if getattr(config, name) is None:
             filled[name] = getattr(config, default) if default == "fedprox_mu" else default
+    if config.task == "offline" and config.client_datasets:
+        filled["client_mix"] = {"own": len(config.client_datasets)}  # one client per file, of the user's own data
     if config.clients_per_round == 0:
-        filled["clients_per_round"] = config.num_clients
+        filled["clients_per_round"] = sum(filled.get("client_mix", config.client_mix).values())
     config = dataclasses.replace(config, **filled)
     _validate_ranges(config, source)
     return config
@@ -325,14 +355,37 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(config.dataset_size_ratio >= 1, "dataset_size_ratio", ">= 1")
     for name in ("actor_lr", "critic_lr"):
         require(getattr(config, name) > 0, name, "> 0")
+    _validate_offline(config, require)
     for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",
                  "critic_temperature", "policy_noise", "noise_clip"):
         require(getattr(config, name) >= 0, name, ">= 0")
 
 
+def _validate_offline(config: ExperimentConfig, require: typing.Callable[[bool, str, str], None]) -> None:
+    """The fields of ``task: offline``; they mean nothing to a built-in task."""
+    require(config.observation_dim >= 0, "observation_dim", ">= 0 (0: from the clients' files)")
+    require(len(config.action_low) == len(config.action_high), "action_high",
+            f"as many bounds as action_low ({len(config.action_low)})")
+    require(all(lo < hi for lo, hi in zip(config.action_low, config.action_high)), "action_high",
+            "above action_low on every dimension")
+    require(all(NAME_PATTERN.fullmatch(name) for name in config.client_datasets), "client_datasets",
+            "a mapping of client name (letters, digits, '-', '_') to a dataset path")
+    require(len(config.reference_returns) in (0, 2) and (not config.reference_returns or
+                                                         config.reference_returns[0] != config.reference_returns[1]),
+            "reference_returns", "[random return, expert return], two different numbers, or nothing")
+    offline_only = ("observation_dim", "action_low", "action_high", "client_datasets", "eval_env", "eval_env_kwargs",
+                    "reference_returns")
+    if config.task != "offline":
+        for name in offline_only:
+            require(getattr(config, name) == getattr(ExperimentConfig(), name), name,
+                    "unset: it belongs to task offline (a built-in task takes its spaces and data from itself)")
+
+
 def to_dict(config: ExperimentConfig) -> dict[str, Any]:
     values = dataclasses.asdict(config)
     values["hidden_sizes"] = list(config.hidden_sizes)
+    for name in ("action_low", "action_high", "reference_returns"):
+        values[name] = list(values[name])
     return values
 
 

@@ -10,18 +10,23 @@ from common.data.partitions import client_dataset_path, is_partition, read_parti
 from common.data.provenance import describe_difference
 from common.data.transitions import check_matches_model, load_npz
 from common.runs.config import ConfigError, ExperimentConfig, data_dir, partition_dir
+from common.runs.offline import check_client_datasets, is_offline, run_task
 from common.tasks import get_task
 
 
 def check_runnable(config: ExperimentConfig) -> None:
-    """What can be checked before a run directory exists: the task and its levels, and the device here."""
-    get_task(config.task).check_levels(config.client_mix)
+    """What can be checked before a run directory exists: the task and its levels, the device here, and (task
+    offline) every client's file."""
+    run_task(config).check_levels(config.client_mix)
     training_device(config.device)
+    check_client_datasets(config)
 
 
 def check_partition(config: ExperimentConfig, partition: Path) -> None:
     """Every client's file of the partition is a readable dataset that fits the task's model, before any
     process starts: a client that cannot train is one line now, not a failure in every round."""
+    if is_offline(config):
+        return  # no partition: check_runnable has checked each client's own file
     spec = get_task(config.task).model_spec(config.hidden_sizes)
     for index in range(config.num_clients):
         path = client_dataset_path(partition, index)
@@ -32,6 +37,8 @@ def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] =
     """The config's client partition: the one named by ``partition_dir``, or the built-in one, built once and
     rebuilt when its key (what made it: behaviour files, levels, seed, simulator versions ...) has changed."""
     directory = partition_dir(config)
+    if is_offline(config):  # the clients' own files (client_datasets); nothing to build
+        return directory
     if config.partition_dir:  # the user's own data: used as it is
         if is_partition(directory):
             return directory
@@ -50,4 +57,4 @@ def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] =
 
 def reference_returns(config: ExperimentConfig) -> tuple[float, float]:
     """(random, expert) returns of the config's task: the normalized score's 0 and 100."""
-    return get_task(config.task).reference_returns(data_dir(config))
+    return run_task(config).reference_returns(data_dir(config))

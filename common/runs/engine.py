@@ -27,6 +27,7 @@ from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
 from common.files import write_with
 from common.runs.config import ExperimentConfig, local_steps, objective
+from common.runs.offline import load_client_datasets
 from common.runs.server import FederatedServer, RunFailed, sample_clients
 from common.seeds import client_seed
 
@@ -61,9 +62,13 @@ class _Federation:
     def __init__(self, run: BatchedRun) -> None:
         self.run, self.config = run, run.config
         self.server = FederatedServer.start(run.config, run.run_dir)
-        self.names = [client_name(index) for index in range(run.config.num_clients)]
-        self.datasets = {name: load_npz(client_dataset_path(run.partition, index))
-                         for index, name in enumerate(self.names)}
+        if run.config.client_datasets:  # task offline: each client's own file, in its own format
+            self.datasets = load_client_datasets(run.config)
+            self.names = list(self.datasets)
+        else:
+            self.names = [client_name(index) for index in range(run.config.num_clients)]
+            self.datasets = {name: load_npz(client_dataset_path(run.partition, index))
+                             for index, name in enumerate(self.names)}
         self.state_dir = run.run_dir / "client-state" / self.server.run_key
         self.failed = False
 

@@ -46,6 +46,7 @@ ROUND_COLUMNS = ("round", "server_return", "server_return_std", "normalized_scor
                  "max_weight_client", "round_wall_s", "elapsed_s")
 # Per-client columns are "<field>/<client>": every field of the client report's LocalMetrics, and its weights.
 CLIENT_FIELDS = (*METRIC_FIELDS, "actor_weight", "critic_weight")
+NOT_EVALUATED = "the policy was not evaluated online (task offline without eval_env)"
 
 
 def write_resolved_config(run_dir: Path, config: ExperimentConfig) -> Path:
@@ -135,8 +136,10 @@ class RunRecorder:
         with atomic_open(self.run_dir / "metrics.csv", "w") as stream:
             stream.write(buffer.getvalue())
 
-    def finish(self, final_evaluation: EpisodeStats, final_round: int,
+    def finish(self, final_evaluation: EpisodeStats | None, final_round: int,
                extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        if final_evaluation is None:
+            return self.finish_unevaluated(final_round, extra)
         summary = {
             **self._identity(final_round),
             "status": "finished",
@@ -152,6 +155,17 @@ class RunRecorder:
         self.plot()
         self.tensorboard.close()
         write_json(self.run_dir / "summary.json", summary)  # last: its presence means the run's outputs are complete
+        return summary
+
+    def finish_unevaluated(self, final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The summary of a run with no environment to run its policy in (task offline without eval_env): what
+        the server has, J_i, J_fed, weights and losses, is in metrics.csv; the policy is exported."""
+        summary = {**self._identity(final_round), "status": "finished", "evaluated_online": False,
+                   "evaluation": NOT_EVALUATED, "final_return": None, "final_normalized_score": None,
+                   "final_eval_episodes": 0, **(extra or {})}
+        self.plot()
+        self.tensorboard.close()
+        write_json(self.run_dir / "summary.json", summary)
         return summary
 
     def fail(self, reason: str, final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -256,6 +270,9 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
     """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see README)."""
     linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
     arrays = {"max_action": np.array(actor.max_action, dtype=np.float32)}
+    if not actor.bounds.symmetric:  # per-dimension bounds: a = center + half_range * tanh(x)
+        arrays["action_low"] = actor.bounds.low.cpu().numpy().copy()
+        arrays["action_high"] = actor.bounds.high.cpu().numpy().copy()
     for index, layer in enumerate(linear_layers):
         arrays[f"W{index}"] = layer.weight.detach().cpu().numpy().T.copy()
         arrays[f"b{index}"] = layer.bias.detach().cpu().numpy().copy()
@@ -265,15 +282,21 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
 
 
 def numpy_policy(path: Path):
-    """The README's loader: ReLU MLP + tanh * max_action, numpy only."""
+    """The README's loader: ReLU MLP + tanh scaled to the bounds (``action_low``/``action_high`` when the file
+    has them, else +-``max_action``), numpy only."""
     weights = np.load(path)
     layers = sum(1 for key in weights.files if key.startswith("W"))
+    if "action_low" in weights.files:
+        low, high = weights["action_low"], weights["action_high"]
+        center, half_range = (high + low) / 2, (high - low) / 2
+    else:
+        center, half_range = np.float32(0), weights["max_action"]
 
     def act(observation: np.ndarray) -> np.ndarray:
         x = np.asarray(observation, dtype=np.float32)
         for i in range(layers):
             x = x @ weights[f"W{i}"] + weights[f"b{i}"]
-            x = np.maximum(x, 0) if i < layers - 1 else np.tanh(x) * weights["max_action"]
+            x = np.maximum(x, 0) if i < layers - 1 else center + half_range * np.tanh(x)
         return x
 
     return act

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import secrets
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,15 +31,16 @@ from common.runs.config import ConfigError, ExperimentConfig
 from common.runs.datasets import reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.recorder import (
+    NOT_EVALUATED,
     AggregatedRound,
     RunRecorder,
     export_policy,
     load_checkpoint,
     save_checkpoint,
 )
+from common.runs.offline import is_offline, run_task
 from common.runs.rundir import client_levels_by_name, client_sizes_by_name
 from common.seeds import evaluation_seed, sampling_seed
-from common.tasks import get_task
 from common.tasks.base import EpisodeStats, Task
 
 log = logging.getLogger("fedora.server")
@@ -89,7 +91,7 @@ class FederatedServer:
     @classmethod
     def start(cls, config: ExperimentConfig, run_dir: Path) -> FederatedServer:
         """pi_fed^1 and Q_fed^1 from the seed, or the last checkpoint of ``run_dir`` when it has one."""
-        task = get_task(config.task)
+        task = run_task(config)
         spec = task.model_spec(config.hidden_sizes)
         actor_vector, critic_vector = initial_vectors(spec, config.seed)
         completed = 0
@@ -100,7 +102,9 @@ class FederatedServer:
                 raise ConfigError(f"{checkpoint}: checkpoint is for model layout {fingerprints}, not this config's")
         recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
                                resume_after=completed, reports_success=task.reports_success)
-        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, client_sizes_by_name(config))
+        # task offline: |D_i| is checked only against sizes an operator declares, never read from the clients' data
+        known_sizes = {} if is_offline(config) else client_sizes_by_name(config)
+        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, known_sizes)
 
     @property
     def remaining_rounds(self) -> int:
@@ -184,7 +188,7 @@ class FederatedServer:
             raise
         is_last = server_round >= self.config.rounds
         evaluation = None
-        if server_round % self.config.eval_every == 0 or is_last:
+        if self.task.evaluates_online and (server_round % self.config.eval_every == 0 or is_last):
             episodes = self.config.final_eval_episodes if is_last else self.config.eval_episodes
             evaluation = self.evaluate(episodes, evaluation_seed(self.config.seed, server_round)) if episodes else None
         line = self.recorder.record_round(server_round, aggregated, evaluation, round_wall_s)
@@ -205,13 +209,18 @@ class FederatedServer:
                                          "the initial one (see dropped_clients in metrics.csv and the logs)",
                                          final_round, extra)
             return f"run failed: {summary['reason']}"
-        if evaluation is None:
+        if evaluation is None and self.task.evaluates_online:
             evaluation = self.evaluate(self.config.final_eval_episodes, evaluation_seed(self.config.seed, final_round))
         self.export_final_policy()
         summary = self.recorder.finish(evaluation, final_round, extra)
-        return (f"final: return {summary['final_return']:.2f}, normalized score "
-                f"{summary['final_normalized_score']:.1f} over {self.config.final_eval_episodes} episodes"
-                + (f"; never took part: {', '.join(never_used)}" if never_used else ""))
+        absent = f"; never took part: {', '.join(never_used)}" if never_used else ""
+        if evaluation is None:
+            return f"final: {NOT_EVALUATED}; policy exported to {self.recorder.run_dir / 'policy.npz'}{absent}"
+        score = summary["final_normalized_score"]
+        scored = "no normalized score (no reference returns)" if score is None or math.isnan(score) else \
+            f"normalized score {score:.1f}"
+        return (f"final: return {summary['final_return']:.2f}, {scored} over {self.config.final_eval_episodes} "
+                f"episodes{absent}")
 
     def evaluate(self, episodes: int, seed: int) -> EpisodeStats:
         unpack_into(self.evaluation_actor, self.actor_vector)

@@ -79,6 +79,11 @@ class Task:
     reference_episodes: int = 50
 
     @property
+    def evaluates_online(self) -> bool:
+        """Whether the federated policy can be run in an environment (``task: offline`` without eval_env cannot)."""
+        return True
+
+    @property
     def policy_levels(self) -> tuple[str, ...]:
         """Levels that are a policy one can run (medium-replay is a replay buffer)."""
         return tuple(level for level in self.levels if level != "medium-replay")
