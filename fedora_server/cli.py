@@ -49,7 +49,8 @@ from common.runs.recorder import write_resolved_config
 from common.runs.results import results_table, update_readme, write_report
 from common.runs.rundir import new_run_dir
 from common.runs.offline import complete_spaces, run_task, server_view
-from common.tasks import TaskError, get_task
+from common.tasks import TaskError, available_tasks, get_task
+from common.tasks.plugins import installed_entry_points, load_plugin
 from common.tasks.base import evaluate_behaviour, normalized_score
 from common.tasks.citylearn import CityLearnTask
 from common.tasks.citylearn import load_payload as load_citylearn_payload
@@ -118,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--list", action="store_true", help="print the planned runs and their state, run nothing")
     experiment.add_argument("--processes", action="store_true",
                             help="with engine flower: each run as separate SuperLink/SuperNode processes")
+
+    tasks = commands.add_parser("tasks", help="list the tasks a config may name: built-in, offline, installed plugins")
+    tasks.set_defaults(handler=tasks_command)
 
     report = commands.add_parser("report", help="results.json, report.md and figures from finished runs")
     report.add_argument("paths", nargs="+", type=Path, metavar="DIR",
@@ -255,6 +259,21 @@ def experiment_command(args: argparse.Namespace) -> int:
     print(f"{experiment.name}: {counts['finished']} runs finished, {counts['failed']} failed, "
           f"{counts['skipped']} already done; report: {out / 'report.md'}")
     return 1 if counts["failed"] else 0
+
+
+def tasks_command(args: argparse.Namespace) -> int:
+    """Each task by name and where it comes from (an installed plugin is loaded, so a broken one says so)."""
+    plugins = installed_entry_points()
+    for name in available_tasks():
+        if name == "offline":
+            print(f"{name:>12}  your own datasets, no simulator (client_datasets, action_low/action_high)")
+        elif name in plugins:
+            task = load_plugin(plugins[name])
+            print(f"{name:>12}  plugin {plugins[name].value} ({plugins[name].dist.name if plugins[name].dist else '?'})"
+                  f": {task.env_id}, levels {', '.join(task.levels)}")
+        else:
+            print(f"{name:>12}  built-in: {get_task(name).env_id}")
+    return 0
 
 
 def report_command(args: argparse.Namespace) -> int:
