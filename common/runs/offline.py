@@ -12,6 +12,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+from minari.serialization import deserialize_space  # Minari's own reader of its space format
 
 from common.data.formats import load_source, read_minari_metadata
 from common.data.transitions import DatasetError, TransitionDataset, check_matches_model
@@ -47,8 +48,6 @@ def minari_action_bounds(path: Path) -> tuple[tuple[float, ...], tuple[float, ..
     data_dir = path / "data"
     if not (path.is_dir() and (data_dir / "metadata.json").is_file()):
         return None
-    from minari.serialization import deserialize_space  # Minari's own reader of its space format
-
     serialized = read_minari_metadata(data_dir).get("action_space")
     if serialized is None:
         return None
