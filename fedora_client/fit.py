@@ -10,6 +10,7 @@ from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner, ModelSpec
 from common.algorithm.report import ClientReport
 from common.data.transitions import check_matches_model, load_npz
+from common.runs.attacks import attacked_update
 from common.runs.config import from_json, local_steps, objective
 from common.seeds import client_seed
 from fedora_client.task import FitResult, FitTask
@@ -51,6 +52,9 @@ def run_fit(task: FitTask) -> FitResult:
     steps = local_steps(experiment, len(dataset))
     update = learner.run_round(task.parameters[0], federated_critic, steps)
     clock.mark(f"round of {steps} local steps")
+    # an experiment's simulated attacker poisons its reply here, where the reply is made
+    update = attacked_update(experiment, task.name, int(task.config.get("server-round", 0)), update,
+                             task.parameters[0], task.parameters[1])
     state = learner.state_bytes()
     clock.mark("state serialized")
     report = ClientReport(task.name, len(dataset), update, *expected)

@@ -25,6 +25,8 @@ import yaml
 
 from common.algorithm.batched import PRECISIONS
 from common.algorithm.learner import LocalObjective, local_steps_per_round
+from common.algorithm.privacy import DP_MODES
+from common.algorithm.robust import ROBUST_AGGREGATIONS
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 MAX_HIDDEN_PARAMETERS = 50_000_000  # 200 MB a copy; a client holds about ten copies (targets, Adam, pi_fed, ...)
@@ -37,6 +39,7 @@ OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", "cql", "iql")
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
+ATTACKS = ("none", "scale", "sign-flip", "random")  # common/runs/attacks.py says what each sends
 
 
 class ConfigError(ValueError):
@@ -100,6 +103,26 @@ class ExperimentConfig:
     value_guard_band: float = 3.0  # nats: beta J_i clipped to the round's median ± this
     dataset_size_ratio: float = 10.0  # |D_i| clipped to this times the round's lower-median |D|
     max_client_weight: float = 1.0  # cap on any single w_i; 1.0 = no cap; needs clients_per_round >= 1 / cap
+
+    # --- attack simulation (experiments: the named clients poison their reply; common/runs/attacks.py) ---
+    attack: str = "none"  # none | scale | sign-flip | random: what the attackers send as their update
+    attack_clients: tuple[int, ...] = ()  # the attackers' indices k (client-00k)
+    attack_scale: float = 10.0  # scale: the update times this
+    attack_policy_value: float | None = None  # the J_i attackers report instead of theirs; None = the honest one
+
+    # --- robust aggregation, composed with the weights (common/algorithm/robust.py) ---
+    robust_aggregation: str = "none"  # none | norm-clip | trimmed-mean | median
+    norm_clip_multiple: float = 2.0  # norm-clip: each update to at most this times the round's median norm
+    trim_fraction: float = 0.2  # trimmed-mean: int(this * n) values cut from each tail (Flower's beta)
+
+    # --- client-level differential privacy (common/algorithm/privacy.py); needs weighting: uniform ---
+    dp: str = "none"  # none | fixed | adaptive clipping
+    dp_noise_multiplier: float = 0.0  # z: noise std z C / m on the average; 0 = clipping only, no guarantee
+    dp_clipping_norm: float = 1.0  # C on each update's norm (adaptive: its initial value)
+    dp_target_quantile: float = 0.5  # adaptive: the fraction of updates C should clip
+    dp_clip_lr: float = 0.2  # adaptive: C's geometric learning rate
+    dp_clipped_count_stddev: float | None = None  # adaptive: noise on the clipped count; None = m / 20 (Flower's)
+    dp_delta: float = 1e-5  # epsilon is reported at this delta
 
     # --- evaluation (reporting only: nothing trains from the environment) ---
     eval_every: int = 5  # evaluate the federated policy every k rounds
@@ -325,14 +348,48 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(config.dataset_size_ratio >= 1, "dataset_size_ratio", ">= 1")
     for name in ("actor_lr", "critic_lr"):
         require(getattr(config, name) > 0, name, "> 0")
+    _validate_defences(config, require)
     for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",
                  "critic_temperature", "policy_noise", "noise_clip"):
         require(getattr(config, name) >= 0, name, ">= 0")
 
 
+def _validate_defences(config: ExperimentConfig, require: typing.Callable[[bool, str, str], None]) -> None:
+    """The attack, robust aggregation and DP fields."""
+    require(config.attack in ATTACKS, "attack", f"one of {', '.join(ATTACKS)}")
+    require(len(set(config.attack_clients)) == len(config.attack_clients)
+            and all(0 <= k < config.num_clients for k in config.attack_clients), "attack_clients",
+            f"distinct client indices between 0 and {config.num_clients - 1}")
+    require(not config.attack_clients or config.attack != "none" or config.attack_policy_value is not None,
+            "attack_clients", "no attackers unless attack or attack_policy_value says what they send")
+    require(config.robust_aggregation in ROBUST_AGGREGATIONS, "robust_aggregation",
+            f"one of {', '.join(ROBUST_AGGREGATIONS)}")
+    require(config.norm_clip_multiple > 0, "norm_clip_multiple", "> 0")
+    require(0.0 <= config.trim_fraction < 0.5, "trim_fraction", "in [0, 0.5) (Flower's FedTrimmedAvg beta)")
+    require(config.dp in DP_MODES, "dp", f"one of {', '.join(DP_MODES)}")
+    require(config.dp_noise_multiplier >= 0, "dp_noise_multiplier", ">= 0")
+    require(config.dp_clipping_norm > 0, "dp_clipping_norm", "> 0")
+    require(0.0 <= config.dp_target_quantile <= 1.0, "dp_target_quantile", "in [0, 1]")
+    require(config.dp_clip_lr > 0, "dp_clip_lr", "> 0")
+    require(0.0 < config.dp_delta < 1.0, "dp_delta", "in (0, 1)")
+    if config.dp == "none":
+        return
+    require(config.weighting == "uniform", "weighting", "uniform with dp (the noise is calibrated to equal "
+            "weights 1/m: J_i and |D_i| are left out of the weights)")
+    require(config.robust_aggregation == "none", "robust_aggregation", "none with dp (DP clips every update)")
+    stddev = config.dp_clipped_count_stddev
+    require(stddev is None or stddev >= 0, "dp_clipped_count_stddev", ">= 0")
+    if config.dp == "adaptive" and config.dp_noise_multiplier > 0:
+        effective = config.clients_per_round / 20 if stddev is None else stddev
+        require(config.dp_noise_multiplier < 2 * effective, "dp_noise_multiplier",
+                f"below 2 x the clipped-count stddev ({effective:g}; set dp_clipped_count_stddev) for adaptive "
+                "clipping")
+
+
 def to_dict(config: ExperimentConfig) -> dict[str, Any]:
     values = dataclasses.asdict(config)
     values["hidden_sizes"] = list(config.hidden_sizes)
+    values["attack_clients"] = list(config.attack_clients)
     return values
 
 

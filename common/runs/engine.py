@@ -26,6 +26,7 @@ from common.algorithm.report import ClientReport, LocalUpdate
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
 from common.files import write_with
+from common.runs.attacks import attacked_update
 from common.runs.config import ExperimentConfig, local_steps, objective
 from common.runs.server import FederatedServer, RunFailed, sample_clients
 from common.seeds import client_seed
@@ -98,7 +99,10 @@ def run_batched_federations(runs: Sequence[BatchedRun]) -> None:
         updates = _train_together(federations[0].server, members, device)
         round_wall_s = time.monotonic() - started
         for federation in federations:
-            reports = [ClientReport(name, len(federation.datasets[name]), update, *federation.server.fingerprints)
+            server = federation.server
+            reports = [ClientReport(name, len(federation.datasets[name]),
+                                    attacked_update(federation.config, name, federation.next_round, update,
+                                                    server.actor_vector, server.critic_vector), *server.fingerprints)
                        for (owner, name), update in zip(members, updates) if owner is federation]
             try:
                 federation.run.progress(federation.server.complete_round(federation.next_round, reports, [],
