@@ -20,7 +20,6 @@ from common.algorithm.aggregation import (
     cap_weights,
     client_weights,
     clip_sizes,
-    weighted_average,
 )
 from common.algorithm.learner import ModelSpec, initial_vectors
 from common.algorithm.packing import check_vector, parameter_count, unpack_into
@@ -28,6 +27,7 @@ from common.algorithm.report import ClientReport, non_finite_metrics
 from common.files import write_json
 from common.runs.config import ConfigError, ExperimentConfig
 from common.runs.datasets import reference_returns
+from common.runs.defences import Aggregation, privacy_summary
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.recorder import (
     AggregatedRound,
@@ -85,6 +85,7 @@ class FederatedServer:
         self.actor_length = parameter_count(spec.actor())
         self.critic_length = parameter_count(spec.critic())
         self.evaluation_actor = spec.actor()
+        self.aggregation = Aggregation(config, recorder.run_dir, completed_rounds)  # robust or DP rule, if any
 
     @classmethod
     def start(cls, config: ExperimentConfig, run_dir: Path) -> FederatedServer:
@@ -126,7 +127,7 @@ class FederatedServer:
             return f"dataset size {report.dataset_size} differs from the {known} its partition records"
         return None
 
-    def aggregate(self, reports: list[ClientReport], failures: list[str]) -> AggregatedRound:
+    def aggregate(self, reports: list[ClientReport], failures: list[str], server_round: int = 0) -> AggregatedRound:
         """w_i from J_i and |D_i|; pi_fed = sum w_i pi_i, Q_fed = sum w_i Q_i. Too few usable replies: keep the model."""
         usable, dropped = [], list(failures)
         for report in sorted(reports, key=lambda r: r.name):  # the same sums whatever order replies arrived in
@@ -145,9 +146,8 @@ class FederatedServer:
         if not (np.all(np.isfinite(actor_weights)) and np.all(np.isfinite(critic_weights))):
             raise RunFailed(f"the server's weights are not finite (actor {actor_weights.tolist()}, critic "
                             f"{critic_weights.tolist()}); check actor_temperature and critic_temperature")
-        actor_vector = weighted_average([r.update.actor_vector for r in usable], actor_weights)
-        critic_vector = (weighted_average([r.update.critic_vector for r in usable], critic_weights)
-                         if self.config.federate_critic else self.critic_vector)
+        actor_vector, critic_vector = self.aggregation.combine(usable, actor_weights, critic_weights,
+                                                               self.actor_vector, self.critic_vector, server_round)
         if not (np.all(np.isfinite(actor_vector)) and np.all(np.isfinite(critic_vector))):
             raise RunFailed("the federated model is not finite after averaging finite replies")
         self.actor_vector, self.critic_vector = actor_vector, critic_vector
@@ -178,7 +178,7 @@ class FederatedServer:
         round's progress line; raises :class:`RunFailed` (after writing a failed summary) when the round
         cannot be aggregated into a finite model."""
         try:
-            aggregated = self.aggregate(reports, failures)
+            aggregated = self.aggregate(reports, failures, server_round)
         except RunFailed as error:
             self.recorder.fail(str(error), server_round)
             raise
@@ -199,7 +199,7 @@ class FederatedServer:
         fails instead. Also what a resumed run whose last round was checkpointed, but not summarised, does."""
         participants = self.recorder.participants()
         never_used = sorted(set(self.recorder.client_levels) - participants)
-        extra = {"clients_never_used": never_used}
+        extra = {"clients_never_used": never_used, **privacy_summary(self.config, final_round)}
         if not participants:
             summary = self.recorder.fail("no round aggregated any client reply, so the federated model is still "
                                          "the initial one (see dropped_clients in metrics.csv and the logs)",
