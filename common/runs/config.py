@@ -33,7 +33,8 @@ PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: 
 FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "fed-a", "fed-ac", "fed-ac-prox",
                         "hdafl")
 # No federation: trained in one process. cql and iql come from d3rlpy (fedora_tools/d3rlpy_baselines.py).
-OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", "cql", "iql")
+D3RLPY_ALGORITHMS = ("cql", "iql")
+OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", *D3RLPY_ALGORITHMS)
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")

@@ -1,0 +1,144 @@
+"""``fedora run``: one run (a federation or an offline baseline) into a new run directory, or resumed."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from common.runs.baselines import run_offline_baseline
+from common.runs.config import (
+    D3RLPY_ALGORITHMS,
+    ConfigError,
+    ExperimentConfig,
+    data_dir,
+    load_config,
+    to_dict,
+)
+from common.runs.datasets import (
+    check_partition,
+    check_runnable,
+    ensure_partition,
+    reference_returns,
+)
+from common.runs.engine import run_batched_federation
+from common.runs.recorder import write_resolved_config
+from common.runs.rundir import new_run_dir
+from common.tasks import get_task
+from fedora_server.console import RunConsole, dataset_progress
+from fedora_server.launch import run_federation
+
+FEDERATION_TIMEOUT_S = 6 * 3600
+
+
+def add_commands(commands: argparse._SubParsersAction) -> None:
+    run = commands.add_parser("run", help="run an experiment (default: the embedded default federation)")
+    run.add_argument("config", nargs="?",
+                     help="experiment YAML, or a packaged config by name (pendulum, turtlebot, hopper-expert-medium); "
+                          "omitted = the embedded default")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config field, e.g. --set rounds=5 (repeatable)")
+    run.add_argument("--processes", action="store_true",
+                     help="run a SuperLink and one SuperNode per client as separate processes on loopback")
+    run.add_argument("--resume", metavar="RUN_DIR", type=Path,
+                     help="continue an interrupted federated run from its last checkpoint, with its own config")
+    run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
+    run.add_argument("--verbose", action="store_true",
+                     help="show Flower's and Ray's own logs too (always kept in RUN_DIR/logs/flower.log)")
+    run.set_defaults(handler=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    if args.resume is not None:
+        run_dir = args.resume.resolve()
+        config_file = run_dir / "config.yaml"
+        config = load_config(config_file)
+        check_resume_matches(config, config_file, args)
+        check_runnable(config)
+        if (run_dir / "summary.json").is_file():
+            print(f"{run_dir} already finished all {config.rounds} rounds")
+            return print_summary(config, run_dir)
+    else:
+        config = resolved_data_dir(load_config(args.config, args.overrides))
+        check_runnable(config)  # before a run directory exists
+        run_dir = new_run_dir(config)
+        config_file = write_resolved_config(run_dir, config)
+    print(f"run directory: {run_dir}", flush=True)
+    status = execute_run(config, run_dir, config_file, RunConsole(config.rounds, run_dir / "logs" / "flower.log",
+                                                                  args.verbose), args.processes, args.timeout)
+    return status if status else print_summary(config, run_dir)
+
+
+def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, console: RunConsole, processes: bool,
+                timeout: float) -> int:
+    """Run ``config`` into ``run_dir`` on its engine (a federated run resumes from a checkpoint there);
+    0 once the run's summary is written."""
+    partition = ensure_partition(config, progress=dataset_progress())
+    check_partition(config, partition)
+    reference_returns(config)
+    try:
+        if config.algorithm in D3RLPY_ALGORITHMS:
+            run_d3rlpy(config, run_dir, partition, console)
+        elif not config.federated:
+            run_offline_baseline(config, run_dir, partition, progress=console.line)
+        elif config.engine == "batched":
+            if processes:
+                raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
+            run_batched_federation(config, run_dir, partition, progress=console.line)
+        else:
+            status = run_federation(config, run_dir, config_file, partition, processes, timeout, console.line)
+            if not (run_dir / "summary.json").is_file():
+                print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
+                      file=sys.stderr)
+                return status or 1
+    finally:
+        console.close()
+    return 0
+
+
+def run_d3rlpy(config: ExperimentConfig, run_dir: Path, partition: Path, console: RunConsole) -> None:
+    try:  # an optional library, installed apart (it pins an older gymnasium)
+        from fedora_tools.d3rlpy_baselines import run_d3rlpy_baseline
+    except ModuleNotFoundError as error:
+        raise ConfigError(f"field 'algorithm' = {config.algorithm!r} needs d3rlpy ({error}): run `make d3rlpy`, or "
+                          "pip install --no-deps -r fedora_tools/d3rlpy-requirements.txt") from None
+    run_d3rlpy_baseline(config, run_dir, partition, progress=console.line)
+
+
+
+def resolved_data_dir(config: ExperimentConfig) -> ExperimentConfig:
+    return dataclasses.replace(config, data_dir=str(data_dir(config)))  # recorded as resolved
+
+
+def check_resume_matches(config: ExperimentConfig, config_file: Path, args: argparse.Namespace) -> None:
+    """A resumed run continues with its own config; a CONFIG or --set given with --resume must say the same."""
+    if args.config is None and not args.overrides:
+        return
+    given = resolved_data_dir(load_config(args.config or config_file, args.overrides))
+    differing = [key for key, value in to_dict(given).items() if to_dict(config)[key] != value]
+    if differing:
+        raise ConfigError(f"{config_file}: --resume continues with the run's own config, which differs from the one "
+                          f"given in field(s) {', '.join(differing)}; drop CONFIG and --set, or start a new run")
+
+
+def print_summary(config: ExperimentConfig, run_dir: Path) -> int:
+    """Print the run's summary; 1 when the run failed."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    if summary.get("status") == "failed":
+        print(f"fedora: the run failed after {summary['rounds']} rounds: {summary['reason']}", file=sys.stderr)
+        print(f"run directory: {run_dir}")
+        return 1
+    print(f"\n{config.algorithm} on {config.task}: {summary['rounds']} rounds in {summary['wall_time_s']:.0f} s")
+    policy = "federated policy" if config.federated else "policy"
+    print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
+          f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
+          f"{summary['final_normalized_score']:.1f}")
+    if get_task(config.task).reports_success:
+        print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
+    if summary.get("clients_never_used"):
+        print(f"clients that never took part: {', '.join(summary['clients_never_used'])}")
+    print(f"run directory: {run_dir}")
+    return 0
+
