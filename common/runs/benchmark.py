@@ -8,7 +8,12 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import has_native_bf16, processor_name, retain_freed_memory, subnormals_flushed
+from common.algorithm.device import (
+    has_native_bf16,
+    processor_name,
+    retain_freed_memory,
+    subnormals_flushed,
+)
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.data.transitions import TransitionDataset
 from common.runs.config import ExperimentConfig, objective, resolve

@@ -11,6 +11,8 @@ results and what the server sends to clients.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
 import json
 import math
 import os
@@ -158,8 +160,15 @@ def field_names() -> list[str]:
     return [f.name for f in fields(ExperimentConfig)]
 
 
+@functools.cache  # get_type_hints re-evaluates every annotation: planning a grid called it per field per cell
 def _field_types() -> dict[str, Any]:
     return typing.get_type_hints(ExperimentConfig)
+
+
+def coerce_field(name: str, value: Any, source: str) -> Any:
+    """``value`` as field ``name``'s declared type (a seed a whole number below 2**31 ...), or one error naming it."""
+    check_known_fields([name], source)
+    return _coerce(name, value, source)
 
 
 def _coerce(name: str, value: Any, source: str) -> Any:
@@ -252,10 +261,18 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
 def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file")
+    stat = path.stat()
+    return dict(_parsed_yaml(path, stat.st_mtime_ns, stat.st_size))  # a copy: callers may add to it
+
+
+@functools.lru_cache(maxsize=32)  # an experiment resolves every cell from one base file: parse it once
+def _parsed_yaml(path: Path, mtime_ns: int, size: int) -> dict[str, Any]:
     try:
         loaded = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(error).split())})") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{path}: not a readable config file ({error})") from None
     if loaded is None:
         return {}
     if not isinstance(loaded, dict):
@@ -329,6 +346,66 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",
                  "critic_temperature", "policy_noise", "noise_clip"):
         require(getattr(config, name) >= 0, name, ">= 0")
+
+
+# What one client's learner holds per network parameter: the network, its target, Adam's two moments and the
+# gradient, for actor and critic, plus pi_fed / Q_fed / pi_prev and the server's copies.
+PARAMETER_COPIES = 10
+# Bytes a sampled batch row costs in the update beyond its data: its int64 index, and each hidden unit's
+# activation and gradient in the actor, the twin critics and their targets.
+BATCH_ROW_OVERHEAD = 8
+ACTIVATION_COPIES = 12
+
+
+def memory_estimate(config: ExperimentConfig, obs_dim: int, action_dim: int) -> dict[str, int]:
+    """Bytes a run of ``config`` needs at least, by what needs them: every client's dataset, the batches and
+    networks of the clients that train at once (a round's on the batched engine, ``parallel_clients`` on
+    Flower's). Python ints: no overflow however large the fields."""
+    row = 4 * (2 * obs_dim + action_dim + 3)  # float32 observation, next observation, action, reward, flags
+    at_once = config.clients_per_round if config.engine == "batched" else min(config.parallel_clients,
+                                                                              config.clients_per_round)
+    widths = list(config.hidden_sizes)
+    actor = _mlp_parameters([obs_dim, *widths, action_dim])
+    critics = 2 * _mlp_parameters([obs_dim + action_dim, *widths, 1])
+    return {
+        "datasets": config.num_clients * config.transitions_per_client * row,
+        "batches": at_once * config.batch_size * (row + BATCH_ROW_OVERHEAD + 4 * ACTIVATION_COPIES * sum(widths)),
+        "networks": at_once * PARAMETER_COPIES * 4 * (actor + critics),
+    }
+
+
+def _mlp_parameters(sizes: list[int]) -> int:
+    return sum((fan_in + 1) * fan_out for fan_in, fan_out in itertools.pairwise(sizes))
+
+
+# The fields that make each part of the estimate large, named when it does not fit.
+MEMORY_FIELDS = {"datasets": ("client_mix", "transitions_per_client"),
+                 "batches": ("batch_size", "clients_per_round"),
+                 "networks": ("hidden_sizes", "clients_per_round")}
+
+
+def check_memory(config: ExperimentConfig, obs_dim: int, action_dim: int, available: int,
+                 source: str = "config") -> None:
+    """Refuse a config whose run cannot fit in ``available`` bytes, naming the fields of each part that alone
+    does not fit (else of the largest part)."""
+    needs = memory_estimate(config, obs_dim, action_dim)
+    if sum(needs.values()) <= available:
+        return
+    parts = [part for part, value in needs.items() if value > available] or [max(needs, key=needs.__getitem__)]
+    names = list(dict.fromkeys(name for part in parts for name in MEMORY_FIELDS[part]))
+    if "clients_per_round" in names and config.clients_per_round == config.num_clients:
+        names.insert(names.index("clients_per_round"), "client_mix")  # all clients every round: the mix decides
+    named = ", ".join(f"'{name}' = {getattr(config, name)!r}" for name in dict.fromkeys(names))
+    spent = ", ".join(f"{part} {_bytes(value)}" for part, value in needs.items())
+    raise ConfigError(f"{source}: field(s) {named}: the run needs about {_bytes(sum(needs.values()))} of memory "
+                      f"({spent}), more than the {_bytes(available)} available")
+
+
+def _bytes(count: int) -> str:
+    for unit, size in (("TB", 10**12), ("GB", 10**9), ("MB", 10**6)):
+        if count >= size:
+            return f"{count / size:.3g} {unit}"
+    return f"{count / 10**3:.3g} kB"
 
 
 def to_dict(config: ExperimentConfig) -> dict[str, Any]:

@@ -6,7 +6,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common.algorithm.device import training_device
-from common.data.partitions import client_dataset_path, is_partition, read_partition_manifest
+from common.data.partitions import (
+    client_dataset_path,
+    is_partition,
+    read_partition_manifest,
+)
 from common.data.provenance import describe_difference
 from common.data.transitions import check_matches_model, load_npz
 from common.runs.config import ConfigError, ExperimentConfig, data_dir, partition_dir

@@ -17,12 +17,18 @@ from typing import Any
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import BF16_EMULATED, has_native_bf16, retain_freed_memory, training_device
+from common.algorithm.device import (
+    BF16_EMULATED,
+    has_native_bf16,
+    retain_freed_memory,
+    training_device,
+)
 from common.algorithm.report import ClientReport
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
 from common.files import write_with
-from common.runs.config import ExperimentConfig, local_steps, objective
+from common.runs.config import ConfigError, ExperimentConfig, local_steps, objective
+from common.runs.recorder import DAMAGED_FILE_ERRORS
 from common.runs.server import FederatedServer, sample_clients
 from common.seeds import client_seed
 
@@ -65,7 +71,11 @@ def run_batched_federation(config: ExperimentConfig, run_dir: Path, partition: P
 def load_state(path: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except DAMAGED_FILE_ERRORS as error:
+        raise ConfigError(f"{path}: not a readable client state ({type(error).__name__}); restore it, or start "
+                          "a new run") from None
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:

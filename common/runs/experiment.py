@@ -14,7 +14,9 @@ Each cell is one point of the grid (times one variant of ``cells``); each cell r
 A field is set, lowest precedence first, by the base config, ``set``, the variant, the grid, then
 ``--set`` on the command line. Runs go to ``<out>/runs/<cell>__seed<k>``: a run that finished is
 skipped, an interrupted one resumes (federations from their checkpoint, offline baselines from the
-start), and one whose recorded config differs from the file's is refused, naming the fields.
+start), and one whose recorded config differs from the file's is refused, naming the fields. A grid value
+given twice, and two cells whose names make one directory name, are refused before anything runs; a grid
+of more than ``CONFIRM_RUNS`` runs runs only with ``--yes``.
 Experiments run on the batched engine unless the file sets ``engine``.
 """
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -36,15 +39,16 @@ from common.runs.config import (
     ConfigError,
     ExperimentConfig,
     check_known_fields,
+    coerce_field,
     load_config,
     packaged_or_path,
     parse_overrides,
-    to_dict,
 )
+from common.runs.rundir import read_summary, recorded_differences
 
 EXPERIMENT_KEYS = ("name", "base", "set", "grid", "cells", "note")
-# Fields that say where a run lives, not what it is: they may differ between a run and the file.
-PLACE_FIELDS = ("output_dir", "data_dir")
+# Above this many runs an experiment runs only when asked twice (--yes): a typo in a grid can plan years.
+CONFIRM_RUNS = 1000
 SLUG_PATTERN = re.compile(r"[^A-Za-z0-9_.=-]+")
 
 
@@ -96,6 +100,10 @@ def load_experiment(name: str | Path) -> Experiment:
         if not isinstance(values, list) or not values:
             raise ConfigError(f"{path}: grid field '{field}' = {values!r}; expected a non-empty list of values")
     check_known_fields([*settings, *grid], str(path))
+    if "seed" in grid:
+        grid["seed"] = [coerce_field("seed", seed, f"{path}: grid") for seed in grid["seed"]]
+    for field, values in grid.items():
+        _refuse_repeats(values, f"{path}: grid field '{field}'")
     variants = [_variant(item, path, index) for index, item in enumerate(raw.get("cells") or [])]
     names = [variant for variant, _ in variants]
     if len(set(names)) != len(names):
@@ -103,6 +111,26 @@ def load_experiment(name: str | Path) -> Experiment:
     base = raw.get("base")
     return Experiment(name, None if base is None else str(base), settings, grid, variants or [("", {})],
                       str(raw.get("note", "")).strip(), path)
+
+
+def _refuse_repeats(values: Sequence[Any], what: str) -> None:
+    """Two equal values would be two runs of one config, in one run directory."""
+    seen: set[str] = set()
+    repeated = []
+    for value in values:
+        key = json.dumps(value, sort_keys=True, default=str)
+        if key in seen:
+            repeated.append(value)
+        seen.add(key)
+    if repeated:
+        raise ConfigError(f"{what} repeats value(s) {', '.join(map(repr, repeated))}; give each value once")
+
+
+def planned_count(experiment: Experiment, seeds: Sequence[int] | None = None, only: Sequence[str] = ()) -> int:
+    """How many runs :func:`plan_runs` would plan, without resolving any (a cell per --only name at most)."""
+    points = math.prod(len(values) for field, values in experiment.grid.items() if field != "seed")
+    cells = len(experiment.variants) * points
+    return (min(cells, len(set(only))) if only else cells) * max(len(seeds or experiment.grid.get("seed", [])), 1)
 
 
 def _mapping(value: Any, path: Path, key: str) -> dict[str, Any]:
@@ -124,27 +152,41 @@ def plan_runs(experiment: Experiment, out: Path, overrides: Sequence[str] = (), 
     """Every (cell, seed) of the experiment as a resolved config and its run directory, seed by seed in grid
     order."""
     grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
-    seed_values = list(seeds) if seeds else [int(s) for s in experiment.grid.get("seed", [])]
+    if seeds:
+        _refuse_repeats(list(seeds), f"--seeds {','.join(map(str, seeds))}")
+    seed_values = list(seeds) if seeds else experiment.grid.get("seed", [])
     command_line = parse_overrides(list(overrides))
     check_known_fields(command_line, "--set")
+    cells = [(cell_name(variant, chosen), variant_settings, chosen) for variant, variant_settings in experiment.variants
+             for chosen in (dict(zip(grid, point)) for point in itertools.product(*grid.values()))]
+    _refuse_shared_directories(experiment, [cell for cell, _, _ in cells], seed_values)
+    if only:
+        known = sorted(cell for cell, _, _ in cells)
+        cells = [item for item in cells if item[0] in only]
+        if not cells:
+            raise ConfigError(f"--only {', '.join(only)}: no such cell in {experiment.source} (cells: "
+                              f"{', '.join(known)})")
     runs = []
     # Seed-major: an interrupted grid has every cell on its first seeds rather than some cells on all of them.
     for seed in seed_values or [None]:
-        for variant, variant_settings in experiment.variants:
-            for point in itertools.product(*grid.values()):
-                chosen = dict(zip(grid, point))
-                cell = cell_name(variant, chosen)
-                if only and cell not in only:
-                    continue
-                values = {"engine": "batched", **experiment.settings, **variant_settings, **chosen, **command_line,
-                          "name": f"{experiment.name}/{cell}", "output_dir": str(out / "runs")}
-                config = _resolve(experiment, values if seed is None else {**values, "seed": seed})
-                runs.append(PlannedRun(cell, config.seed, config, out / "runs" / f"{slug(cell)}__seed{config.seed}"))
-    if only and not runs:
-        known = sorted({cell_name(v, dict(zip(grid, p))) for v, _ in experiment.variants
-                        for p in itertools.product(*grid.values())})
-        raise ConfigError(f"--only {', '.join(only)}: no such cell in {experiment.source} (cells: {', '.join(known)})")
+        for cell, variant_settings, chosen in cells:
+            values = {"engine": "batched", **experiment.settings, **variant_settings, **chosen, **command_line,
+                      "name": f"{experiment.name}/{cell}", "output_dir": str(out / "runs")}
+            config = _resolve(experiment, values if seed is None else {**values, "seed": seed})
+            runs.append(PlannedRun(cell, config.seed, config, out / "runs" / f"{slug(cell)}__seed{config.seed}"))
     return runs
+
+
+def _refuse_shared_directories(experiment: Experiment, cells: list[str], seeds: Sequence[int]) -> None:
+    """Two cells whose names make one directory name would share their runs' directories."""
+    owners: dict[str, str] = {}
+    for cell in cells:
+        other = owners.setdefault(slug(cell), cell)
+        if other != cell:
+            seed = f"seed{seeds[0]}" if seeds else "seed<k>"
+            raise ConfigError(f"{experiment.source}: cells {other!r} and {cell!r} both map to run directory "
+                              f"runs/{slug(cell)}__{seed}; rename one (a directory name keeps letters, digits, "
+                              f"'.', '_', '=', '-')")
 
 
 def _resolve(experiment: Experiment, values: dict[str, Any]) -> ExperimentConfig:
@@ -177,16 +219,13 @@ def run_state(run: PlannedRun) -> str:
     """``finished`` / ``failed`` (a summary exists), ``partial`` (started, no summary) or ``new``; a run directory
     whose config differs from the plan is refused, naming the fields."""
     config_file = run.run_dir / "config.yaml"
-    if config_file.is_file():
-        recorded = yaml.safe_load(config_file.read_text()) or {}
-        planned = to_dict(run.config)
-        differing = [key for key, value in planned.items() if key not in PLACE_FIELDS and recorded.get(key) != value]
-        if differing:
-            raise ConfigError(f"{config_file}: this run was made with other values of field(s) {', '.join(differing)} "
-                              "than the experiment now gives; use another --out, or delete that run directory")
-    summary = run.run_dir / "summary.json"
-    if summary.is_file():
-        return str(json.loads(summary.read_text()).get("status", "finished"))
+    differing = recorded_differences(run.run_dir, run.config)
+    if differing:
+        raise ConfigError(f"{config_file}: this run was made with other values of field(s) {', '.join(differing)} "
+                          "than the experiment now gives; use another --out, or delete that run directory")
+    summary = read_summary(run.run_dir)
+    if summary is not None:
+        return str(summary.get("status", "finished"))
     return "partial" if config_file.is_file() else "new"
 
 

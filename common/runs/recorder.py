@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import pickle
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ from common.algorithm.aggregation import weight_entropy
 from common.algorithm.networks import Actor
 from common.algorithm.report import METRIC_FIELDS, ClientReport
 from common.files import atomic_open, write_json, write_with
-from common.runs.config import ExperimentConfig, to_yaml
+from common.runs.config import ConfigError, ExperimentConfig, to_yaml
 from common.tasks.base import (
     ALGORITHM_COLOURS,
     LEVEL_COLOURS,
@@ -223,22 +224,46 @@ class RunRecorder:
         plt.close(figure)
 
 
+# A metrics.csv cell may hold a client's name, which a client chose: read any length this process could write.
+CSV_FIELD_LIMIT = 2**31 - 1
+
+
 def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """Rows of an existing metrics.csv (numbers parsed), so a resumed run appends instead of starting over."""
+    """Rows of an existing metrics.csv (numbers parsed), so a resumed run appends instead of starting over;
+    damaged rows are left out (:func:`read_metric_rows` says which)."""
+    return read_metric_rows(path)[0]
+
+
+def read_metric_rows(path: Path) -> tuple[list[dict[str, Any]], list[int]]:
+    """(rows, line numbers of damaged rows): a row short of or beyond the header's columns, or without a
+    whole round number, is damaged. A missing file has no rows."""
     if not path.is_file():
-        return []
+        return [], []
+    csv.field_size_limit(max(csv.field_size_limit(), CSV_FIELD_LIMIT))
+    rows, damaged = [], []
+    try:
+        with path.open(newline="", errors="replace") as stream:
+            reader = csv.reader(stream)
+            header = next(reader, [])
+            for values in reader:
+                row = {key: _parse(value) for key, value in zip(header, values) if value != ""}
+                if len(values) != len(header) or not isinstance(row.get("round"), int):
+                    damaged.append(reader.line_num)
+                else:
+                    rows.append(row)
+    except csv.Error as error:
+        raise ConfigError(f"{path}: not a readable metrics file ({error})") from None
+    return rows, damaged
 
-    def parse(value: str) -> Any:
+
+def _parse(value: str) -> Any:
+    try:
+        return int(value)
+    except ValueError:
         try:
-            return int(value)
+            return float(value)
         except ValueError:
-            try:
-                return float(value)
-            except ValueError:
-                return value
-
-    with path.open(newline="") as stream:
-        return [{k: parse(v) for k, v in row.items() if v != ""} for row in csv.DictReader(stream)]
+            return value
 
 
 def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, critic_vector: np.ndarray,
@@ -279,8 +304,16 @@ def numpy_policy(path: Path):
     return act
 
 
+# What torch.load raises on a truncated, empty or foreign file: EOF, a broken zip, unpickling, missing keys.
+DAMAGED_FILE_ERRORS = (OSError, EOFError, RuntimeError, ValueError, TypeError, KeyError, AttributeError, IndexError,
+                       pickle.UnpicklingError)
+
 
 def load_checkpoint(path: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]]:
-    payload = torch.load(path, weights_only=True)
-    return (int(payload["round"]), payload["actor"].numpy(), payload["critic"].numpy(),
-            (str(payload["actor_fingerprint"]), str(payload["critic_fingerprint"])))
+    try:
+        payload = torch.load(path, weights_only=True)
+        return (int(payload["round"]), payload["actor"].numpy(), payload["critic"].numpy(),
+                (str(payload["actor_fingerprint"]), str(payload["critic_fingerprint"])))
+    except DAMAGED_FILE_ERRORS as error:
+        raise ConfigError(f"{path}: not a readable checkpoint ({type(error).__name__}: "
+                          f"{' '.join(str(error).split())[:200]}); restore it, or start a new run") from None

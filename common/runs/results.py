@@ -15,8 +15,9 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,8 @@ from rliable import metrics as rly_metrics
 
 from common.files import write_json, write_with
 from common.runs.config import ALGORITHM_PRESETS, ALGORITHMS, ConfigError
-from common.runs.recorder import read_metrics
+from common.runs.recorder import read_metric_rows
+from common.runs.rundir import read_summary
 from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
 
 matplotlib.use("Agg")
@@ -38,6 +40,11 @@ matplotlib.use("Agg")
 # Fields that differ between the seeds of one cell, or only say where a run lives.
 PER_RUN_FIELDS = ("seed", "output_dir", "data_dir", "partition_dir")
 BOOTSTRAP_REPS = 2000
+Warn = Callable[[str], None]
+
+
+def warn_on_stderr(message: str) -> None:
+    print(f"fedora: warning: {message}", file=sys.stderr)
 PRESET_SWITCHES = {switch for preset in ALGORITHM_PRESETS.values() for switch in preset}
 
 
@@ -60,7 +67,7 @@ class FinishedRun:
         return {int(row["round"]): float(row[column]) for row in self.rows if isinstance(row.get(column), float | int)}
 
 
-def find_runs(paths: Sequence[Path]) -> list[FinishedRun]:
+def find_runs(paths: Sequence[Path], warn: Warn = warn_on_stderr) -> list[FinishedRun]:
     """Every run directory with a summary among ``paths`` (runs, or directories holding runs at any depth)."""
     found: dict[Path, FinishedRun] = {}
     for path in map(Path, paths):
@@ -69,27 +76,48 @@ def find_runs(paths: Sequence[Path]) -> list[FinishedRun]:
         candidates = [path] if (path / "summary.json").is_file() else sorted(
             summary.parent for summary in path.rglob("summary.json"))
         for run_dir in candidates:
-            found.setdefault(run_dir.resolve(), load_run(run_dir))
+            if run_dir.resolve() not in found:
+                found[run_dir.resolve()] = load_run(run_dir, warn)
     if not found:
         raise ConfigError(f"{', '.join(map(str, paths))}: no finished run (a run directory has summary.json)")
     return list(found.values())
 
 
-def load_run(run_dir: Path) -> FinishedRun:
+def load_run(run_dir: Path, warn: Warn = warn_on_stderr) -> FinishedRun:
+    """A finished run's files; a damaged config or summary is one error naming it, damaged metrics rows a warning."""
     config_file = run_dir / "config.yaml"
     if not config_file.is_file():
         raise ConfigError(f"{run_dir}: has summary.json but no config.yaml")
-    return FinishedRun(run_dir, yaml.safe_load(config_file.read_text()) or {},
-                       json.loads((run_dir / "summary.json").read_text()), read_metrics(run_dir / "metrics.csv"))
+    try:
+        config = yaml.safe_load(config_file.read_text()) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+        raise ConfigError(f"{config_file}: not a readable config ({' '.join(str(error).split())})") from None
+    if not isinstance(config, dict) or not isinstance(config.get("seed", 0), int):
+        raise ConfigError(f"{config_file}: expected a run's config, a mapping of field: value with a whole seed")
+    summary = read_summary(run_dir) or {}
+    score = summary.get("final_normalized_score")
+    if summary.get("status", "finished") == "finished" and not (isinstance(score, int | float) and math.isfinite(score)):
+        raise ConfigError(f"{run_dir / 'summary.json'}: a finished run's summary without a finite "
+                          f"final_normalized_score ({score!r})")
+    rows, damaged = read_metric_rows(run_dir / "metrics.csv")
+    if damaged:
+        warn(f"{run_dir / 'metrics.csv'}: left out damaged line(s) {', '.join(map(str, damaged[:5]))}")
+    return FinishedRun(run_dir, config, summary, rows)
 
 
-def group_cells(runs: list[FinishedRun]) -> dict[str, list[FinishedRun]]:
+def group_cells(runs: list[FinishedRun], warn: Warn = warn_on_stderr) -> dict[str, list[FinishedRun]]:
     """Runs grouped by their config without the per-run fields, named by the config's ``name`` (an experiment
-    writes ``<experiment>/<cell>``), made unique by the fields that tell same-named groups apart."""
+    writes ``<experiment>/<cell>``), made unique by the fields that tell same-named groups apart. A cell counts
+    each seed once: of two runs of one (cell, seed), say two copies of an experiment, the first by path counts."""
     groups: dict[str, list[FinishedRun]] = {}
-    for run in sorted(runs, key=lambda r: (str(r.config.get("name")), r.seed)):
+    for run in sorted(runs, key=lambda r: (str(r.config.get("name")), r.seed, str(r.run_dir))):
         key = json.dumps({k: v for k, v in run.config.items() if k not in PER_RUN_FIELDS}, sort_keys=True)
-        groups.setdefault(key, []).append(run)
+        members = groups.setdefault(key, [])
+        twin = next((member for member in members if member.seed == run.seed), None)
+        if twin is None:
+            members.append(run)
+        else:
+            warn(f"{run.config.get('name')} seed {run.seed}: {run.run_dir} repeats {twin.run_dir}; counted once")
     named: dict[str, list[FinishedRun]] = {}
     for members in groups.values():
         config = members[0].config
@@ -118,7 +146,7 @@ def iqm_interval(values: Sequence[float]) -> dict[str, float]:
     return {"iqm": float(point["cell"][0]), "low": float(interval["cell"][0][0]), "high": float(interval["cell"][1][0])}
 
 
-def cell_result(name: str, runs: list[FinishedRun]) -> dict[str, Any]:
+def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr) -> dict[str, Any]:
     finished = [run for run in runs if run.summary.get("status", "finished") == "finished"]
     config = {k: v for k, v in runs[0].config.items() if k not in PER_RUN_FIELDS}
     result: dict[str, Any] = {
@@ -136,6 +164,9 @@ def cell_result(name: str, runs: list[FinishedRun]) -> dict[str, Any]:
         return result
     result["final_normalized_score"] = stats({run.seed: float(run.summary["final_normalized_score"])
                                               for run in finished})
+    for run in finished:
+        if not run.curve():
+            warn(f"{run.run_dir}: metrics.csv holds no evaluated round, so its best score is unknown (null)")
     result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan)
                                              for run in finished})
     result["final_normalized_score_iqm"] = iqm_interval([run.summary["final_normalized_score"] for run in finished])
@@ -190,11 +221,11 @@ def _has_fedora_weights(runs: list[FinishedRun]) -> bool:
 
 
 def write_report(paths: Sequence[Path], out: Path, title: str, command: str, note: str = "",
-                 order: Sequence[str] = ()) -> dict[str, Any]:
+                 order: Sequence[str] = (), warn: Warn = warn_on_stderr) -> dict[str, Any]:
     """results.json, report.md and the figures for the runs under ``paths``, into ``out``; cells named in
     ``order`` (an experiment's grid order) first, in that order, the rest by algorithm (as ALGORITHMS lists
     them: FEDORA, its variants, the baselines), then name."""
-    grouped = group_cells(find_runs(paths))
+    grouped = group_cells(find_runs(paths, warn), warn)
     rank = {name: index for index, name in enumerate(order)}
     algorithms = {name: index for index, name in enumerate(ALGORITHMS)}
 
@@ -203,7 +234,7 @@ def write_report(paths: Sequence[Path], out: Path, title: str, command: str, not
         return rank.get(name, len(rank)), algorithms.get(algorithm, len(algorithms)), name
 
     names = sorted(grouped, key=position)
-    cells = [cell_result(name, grouped[name]) for name in names]
+    cells = [json_safe(cell_result(name, grouped[name], warn)) for name in names]
     results = {"title": title, "command": command, "note": note, "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
                "cells": cells}
     out.mkdir(parents=True, exist_ok=True)
@@ -213,6 +244,17 @@ def write_report(paths: Sequence[Path], out: Path, title: str, command: str, not
     write_json(out / "results.json", results)
     write_with(out / "report.md", lambda stream: stream.write(markdown(results, figures).encode()))
     return results
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float as None: strict JSON has no NaN (the warning is the caller's)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(item) for item in value]
+    return value
 
 
 def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
@@ -280,6 +322,8 @@ def _seeds(cell: dict[str, Any]) -> str:
 
 
 def _pm(values: dict[str, Any], percent: bool = False) -> str:
+    if values["mean"] is None or values["std"] is None:
+        return "n/a"
     if percent:
         return f"{values['mean']:.0%} ± {values['std']:.0%}"
     return f"{values['mean']:.1f} ± {values['std']:.1f}"

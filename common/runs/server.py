@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import secrets
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -34,9 +33,15 @@ from common.runs.recorder import (
     RunRecorder,
     export_policy,
     load_checkpoint,
+    read_metric_rows,
     save_checkpoint,
 )
-from common.runs.rundir import client_levels_by_name, client_sizes_by_name
+from common.runs.rundir import (
+    RUN_RECORD,
+    client_levels_by_name,
+    client_sizes_by_name,
+    new_run_key,
+)
 from common.seeds import evaluation_seed, sampling_seed
 from common.tasks import get_task
 from common.tasks.base import EpisodeStats, Task
@@ -62,12 +67,37 @@ def sample_clients(names: Sequence[str], wanted: int, seed: int, server_round: i
 def run_key(run_dir: Path) -> str:
     """A random id of the run, made once and kept in ``run.json``: clients scope their saved state by it, so a
     new run starts clean and a resumed one continues."""
-    path = run_dir / "run.json"
-    if path.is_file():
-        return str(json.loads(path.read_text())["run_key"])
-    key = secrets.token_hex(16)
-    write_json(path, {"run_key": key})
-    return key
+    path = run_dir / RUN_RECORD
+    record = json.loads(path.read_text()) if path.is_file() else {}
+    if "run_key" not in record:  # a run directory made without claim_run_dir (a bare `flwr run .`)
+        record["run_key"] = new_run_key()
+        write_json(path, record)
+    return str(record["run_key"])
+
+
+def resume_point(run_dir: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]] | None:
+    """The last checkpoint of ``run_dir`` (round, actor, critic, fingerprints), or None; refused, in one line,
+    when it is unreadable or metrics.csv lacks rounds it covers (the run's record would have holes)."""
+    checkpoint = run_dir / "checkpoints" / "latest.pt"
+    if not checkpoint.is_file():
+        return None
+    point = load_checkpoint(checkpoint)
+    metrics = run_dir / "metrics.csv"
+    rows, damaged = read_metric_rows(metrics)
+    missing = sorted(set(range(1, point[0] + 1)) - {int(row["round"]) for row in rows})
+    if missing:
+        lines = f"; its line(s) {', '.join(map(str, damaged[:5]))} are damaged" if damaged else ""
+        raise ConfigError(f"{metrics}: holds no record of {_rounds(missing)}, which {checkpoint} covers (it is after "
+                          f"round {point[0]}){lines}; restore the file, or start a new run")
+    return point
+
+
+def _rounds(numbers: list[int]) -> str:
+    if len(numbers) == 1:
+        return f"round {numbers[0]}"
+    if numbers == list(range(numbers[0], numbers[-1] + 1)):
+        return f"rounds {numbers[0]} to {numbers[-1]}"
+    return f"rounds {', '.join(map(str, numbers[:5]))}" + (" ..." if len(numbers) > 5 else "")
 
 
 class FederatedServer:
@@ -93,11 +123,12 @@ class FederatedServer:
         spec = task.model_spec(config.hidden_sizes)
         actor_vector, critic_vector = initial_vectors(spec, config.seed)
         completed = 0
-        checkpoint = run_dir / "checkpoints" / "latest.pt"
-        if checkpoint.is_file():
-            completed, actor_vector, critic_vector, fingerprints = load_checkpoint(checkpoint)
+        point = resume_point(run_dir)
+        if point is not None:
+            completed, actor_vector, critic_vector, fingerprints = point
             if fingerprints != (spec.actor_fingerprint(), spec.critic_fingerprint()):
-                raise ConfigError(f"{checkpoint}: checkpoint is for model layout {fingerprints}, not this config's")
+                raise ConfigError(f"{run_dir / 'checkpoints' / 'latest.pt'}: checkpoint is for model layout "
+                                  f"{fingerprints}, not this config's")
         recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
                                resume_after=completed, reports_success=task.reports_success)
         return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, client_sizes_by_name(config))

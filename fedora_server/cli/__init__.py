@@ -17,10 +17,6 @@ import sys
 import traceback
 from importlib.metadata import PackageNotFoundError, version
 
-from common.algorithm.device import DeviceError
-from common.data.transitions import DatasetError
-from common.runs.config import ConfigError
-from common.tasks import TaskError
 from fedora_server.cli import data, experiment, measure, run
 
 COMMAND_GROUPS = (run, experiment, measure, data)
@@ -52,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (ConfigError, DatasetError, TaskError, DeviceError) as error:
+    except run.EXPECTED_ERRORS as error:
         if args.debug:
             traceback.print_exc()
         print(f"fedora: {error}", file=sys.stderr)

@@ -6,11 +6,24 @@ import argparse
 from pathlib import Path
 
 from common.runs.config import ConfigError, ExperimentConfig
-from common.runs.experiment import load_experiment, plan_runs, run_experiment, run_state
-from common.runs.recorder import write_resolved_config
+from common.runs.experiment import (
+    CONFIRM_RUNS,
+    load_experiment,
+    plan_runs,
+    planned_count,
+    run_experiment,
+    run_state,
+)
 from common.runs.results import results_table, update_readme, write_report
+from common.runs.rundir import claim_run_dir, remove_failed_start
 from fedora_server.cli.arguments import seed_list
-from fedora_server.cli.run import FEDERATION_TIMEOUT_S, execute_run, resolved_data_dir
+from fedora_server.cli.run import (
+    EXPECTED_ERRORS,
+    FEDERATION_TIMEOUT_S,
+    execute_run,
+    prepare_run,
+    resolved_data_dir,
+)
 from fedora_server.console import RunConsole
 
 
@@ -27,6 +40,8 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     experiment.add_argument("--list", action="store_true", help="print the planned runs and their state, run nothing")
     experiment.add_argument("--processes", action="store_true",
                             help="with engine flower: each run as separate SuperLink/SuperNode processes")
+    experiment.add_argument("--yes", action="store_true",
+                            help=f"run a grid of more than {CONFIRM_RUNS} runs (without it such a grid is refused)")
     experiment.set_defaults(handler=experiment_command)
 
     report = commands.add_parser("report", help="results.json, report.md and figures from finished runs")
@@ -43,6 +58,10 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
 def experiment_command(args: argparse.Namespace) -> int:
     experiment = load_experiment(args.file)
     out = (args.out or Path("runs") / "experiments" / experiment.name).resolve()
+    count = planned_count(experiment, args.seeds, args.only)
+    if count > CONFIRM_RUNS and not (args.yes or args.list):
+        raise ConfigError(f"{experiment.source}: the grid plans {count} runs, more than {CONFIRM_RUNS}; add --yes to "
+                          "run them all, or narrow it with --only or --seeds (--list shows them)")
     runs = plan_runs(experiment, out, args.overrides, args.seeds, args.only)
     command = " ".join(["fedora experiment", str(args.file), *[f"--set {o}" for o in args.overrides],
                         *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
@@ -54,10 +73,18 @@ def experiment_command(args: argparse.Namespace) -> int:
 
     def execute(config: ExperimentConfig, run_dir: Path, label: str) -> None:
         config = resolved_data_dir(config)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        config_file = write_resolved_config(run_dir, config)
-        console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
-        if execute_run(config, run_dir, config_file, console, args.processes, FEDERATION_TIMEOUT_S):
+        partition = prepare_run(config, args.processes)  # before its run directory exists
+        new = not run_dir.exists()
+        try:
+            config_file = claim_run_dir(run_dir, config)
+            console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
+            status = execute_run(config, run_dir, config_file, partition, console, args.processes,
+                                 FEDERATION_TIMEOUT_S)
+        except EXPECTED_ERRORS:
+            if new:
+                remove_failed_start(run_dir)
+            raise
+        if status:
             raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
 
     def report() -> None:

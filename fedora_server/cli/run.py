@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
+from typing import Any
 
+from common.algorithm.device import DeviceError
+from common.data.transitions import DatasetError
 from common.runs.baselines import run_offline_baseline
 from common.runs.config import (
     D3RLPY_ALGORITHMS,
@@ -15,6 +17,7 @@ from common.runs.config import (
     ExperimentConfig,
     data_dir,
     load_config,
+    partition_dir,
     to_dict,
 )
 from common.runs.datasets import (
@@ -24,13 +27,22 @@ from common.runs.datasets import (
     reference_returns,
 )
 from common.runs.engine import run_batched_federation
-from common.runs.recorder import write_resolved_config
-from common.runs.rundir import new_run_dir
-from common.tasks import get_task
+from common.runs.rundir import (
+    check_fits_memory,
+    check_started_with,
+    claim_run_dir,
+    new_run_dir,
+    read_summary,
+    remove_failed_start,
+)
+from common.runs.server import resume_point
+from common.tasks import TaskError, get_task
 from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
 
 FEDERATION_TIMEOUT_S = 6 * 3600
+# Failures the CLI reports in one line (exit 2): bad input, not a bug.
+EXPECTED_ERRORS = (ConfigError, DatasetError, TaskError, DeviceError)
 
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
@@ -56,36 +68,59 @@ def run_command(args: argparse.Namespace) -> int:
         config_file = run_dir / "config.yaml"
         config = load_config(config_file)
         check_resume_matches(config, config_file, args)
+        check_started_with(run_dir, config, config_file)
         check_runnable(config)
-        if (run_dir / "summary.json").is_file():
+        summary = read_summary(run_dir)
+        if summary is not None:
             print(f"{run_dir} already finished all {config.rounds} rounds")
-            return print_summary(config, run_dir)
+            return print_summary(config, run_dir, summary)
+        resume_point(run_dir)  # a damaged checkpoint or record is one line here, not a failed federation
+        partition = prepare_run(config, args.processes)
     else:
         config = resolved_data_dir(load_config(args.config, args.overrides))
-        check_runnable(config)  # before a run directory exists
+        partition = prepare_run(config, args.processes)  # before a run directory exists
         run_dir = new_run_dir(config)
-        config_file = write_resolved_config(run_dir, config)
-    print(f"run directory: {run_dir}", flush=True)
-    status = execute_run(config, run_dir, config_file, RunConsole(config.rounds, run_dir / "logs" / "flower.log",
-                                                                  args.verbose), args.processes, args.timeout)
-    return status if status else print_summary(config, run_dir)
+    try:
+        config_file = claim_run_dir(run_dir, config)
+        print(f"run directory: {run_dir}", flush=True)
+        status = execute_run(config, run_dir, config_file, partition,
+                             RunConsole(config.rounds, run_dir / "logs" / "flower.log", args.verbose), args.processes,
+                             args.timeout)
+    except EXPECTED_ERRORS:
+        if args.resume is None and remove_failed_start(run_dir):
+            print(f"removed {run_dir}: the run did not start", flush=True)
+        raise
+    return status if status else print_summary(config, run_dir, read_summary(run_dir))
 
 
-def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, console: RunConsole, processes: bool,
-                timeout: float) -> int:
-    """Run ``config`` into ``run_dir`` on its engine (a federated run resumes from a checkpoint there);
-    0 once the run's summary is written."""
-    partition = ensure_partition(config, progress=dataset_progress())
+def prepare_run(config: ExperimentConfig, processes: bool = False) -> Path:
+    """Everything a run needs that can fail before its run directory exists: the task, the device, the memory,
+    the partition (built on first use) and the reference returns. Returns the partition."""
+    if processes and config.engine == "batched":
+        raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
+    check_runnable(config)
+    check_fits_memory(config)
+    try:
+        partition = ensure_partition(config, progress=dataset_progress())
+    except OSError as error:
+        field = "partition_dir" if config.partition_dir else "data_dir"
+        raise ConfigError(f"{error.filename or partition_dir(config)}: field '{field}' = {getattr(config, field)!r} "
+                          f"cannot hold the run's datasets ({error.strerror or error})") from None
     check_partition(config, partition)
     reference_returns(config)
+    return partition
+
+
+def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, partition: Path, console: RunConsole,
+                processes: bool, timeout: float) -> int:
+    """Run ``config`` into ``run_dir`` on its engine (a federated run resumes from a checkpoint there);
+    0 once the run's summary is written."""
     try:
         if config.algorithm in D3RLPY_ALGORITHMS:
             run_d3rlpy(config, run_dir, partition, console)
         elif not config.federated:
             run_offline_baseline(config, run_dir, partition, progress=console.line)
         elif config.engine == "batched":
-            if processes:
-                raise ConfigError("--processes runs a Flower federation; it does not go with engine=batched")
             run_batched_federation(config, run_dir, partition, progress=console.line)
         else:
             status = run_federation(config, run_dir, config_file, partition, processes, timeout, console.line)
@@ -123,9 +158,11 @@ def check_resume_matches(config: ExperimentConfig, config_file: Path, args: argp
                           f"given in field(s) {', '.join(differing)}; drop CONFIG and --set, or start a new run")
 
 
-def print_summary(config: ExperimentConfig, run_dir: Path) -> int:
+def print_summary(config: ExperimentConfig, run_dir: Path, summary: dict[str, Any] | None) -> int:
     """Print the run's summary; 1 when the run failed."""
-    summary = json.loads((run_dir / "summary.json").read_text())
+    if summary is None:
+        print(f"fedora: the run ended without a summary; its logs are in {run_dir / 'logs'}", file=sys.stderr)
+        return 1
     if summary.get("status") == "failed":
         print(f"fedora: the run failed after {summary['rounds']} rounds: {summary['reason']}", file=sys.stderr)
         print(f"run directory: {run_dir}")
