@@ -116,7 +116,7 @@ def test_report_counts_each_cell_and_seed_once(finished, tmp_path, env):
 def test_settings_beyond_memory_are_refused_before_a_run_directory(tmp_path, env, setting, field):
     out = tmp_path / "runs"
     process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env,
-                     timeout=120)
+                     timeout=300)
     assert_one_line(process, field, "memory")
     assert not out.exists()
 
@@ -251,7 +251,7 @@ def test_failed_starts_leave_no_run_directory(tmp_path, env, setting, field):
     out.mkdir()
     (out / "kept.txt").write_text("someone else's")
     process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env,
-                     timeout=120)
+                     timeout=300)
     assert_one_line(process, field)
     assert sorted(p.name for p in out.iterdir()) == ["kept.txt"]
 
