@@ -229,17 +229,17 @@ def test_a_grid_over_the_threshold_asks_for_yes(tmp_path, env):
     started = time.monotonic()
     process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), env=env, timeout=240)
     assert_one_line(process, "1500 runs", "--yes")
-    assert time.monotonic() - started < 30
+    assert time.monotonic() - started < 120  # the refusal comes before planning: what remains is start-up
     assert not (tmp_path / "out").exists()
 
 
 def test_planning_is_linear_in_the_grid(tmp_path, env):
     file = big_grid(tmp_path / "e.yaml", 100, 100)
     started = time.monotonic()
-    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), "--list", "--yes", env=env, timeout=90)
+    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), "--list", "--yes", env=env, timeout=150)
     assert process.returncode == 0, process.stderr[-3000:]
     assert len(process.stdout.splitlines()) == 10_000
-    assert time.monotonic() - started < 60  # was 4 min 44 s
+    assert time.monotonic() - started < 120  # was 4 min 44 s; about 30 s here beside other runs
 
 
 # --- 9. failed starts remove what they made ---

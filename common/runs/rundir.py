@@ -76,13 +76,16 @@ def claim_run_dir(run_dir: Path, config: ExperimentConfig) -> Path:
 def recorded_differences(run_dir: Path, config: ExperimentConfig) -> list[str]:
     """The fields (but where it lives) in which ``config`` differs from what ``run_dir`` records: its
     ``config.yaml`` and the config its run started with; empty for a directory that records none."""
+    records = [(recorded, same_run) for recorded, same_run in (
+        (_recorded_yaml(run_dir / "config.yaml"), PLACE_FIELDS),
+        (started_config(run_dir), PLACE_FIELDS + EXTENDABLE_FIELDS)) if recorded is not None]
+    if not records:  # a new directory: no config to compare (most of a grid being planned)
+        return []
     planned = to_dict(config)
     differing: list[str] = []
-    for recorded, same_run in ((_recorded_yaml(run_dir / "config.yaml"), PLACE_FIELDS),
-                               (started_config(run_dir), PLACE_FIELDS + EXTENDABLE_FIELDS)):
-        if recorded is not None:
-            differing += [key for key, value in planned.items()
-                          if key not in same_run and key not in differing and recorded.get(key) != value]
+    for recorded, same_run in records:
+        differing += [key for key, value in planned.items()
+                      if key not in same_run and key not in differing and recorded.get(key) != value]
     return differing
 
 
