@@ -27,8 +27,9 @@ from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
 from common.files import write_with
 from common.runs.attacks import attacked_update
-from common.runs.config import ExperimentConfig, local_steps, objective
+from common.runs.config import ConfigError, ExperimentConfig, local_steps, objective
 from common.runs.offline import load_client_datasets
+from common.runs.recorder import DAMAGED_FILE_ERRORS
 from common.runs.server import FederatedServer, RunFailed, sample_clients
 from common.seeds import client_seed
 
@@ -154,7 +155,11 @@ def _train_together(server: FederatedServer, members: list[tuple[_Federation, st
 def load_state(path: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except DAMAGED_FILE_ERRORS as error:
+        raise ConfigError(f"{path}: not a readable client state ({type(error).__name__}); restore it, or start "
+                          "a new run") from None
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
