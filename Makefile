@@ -11,7 +11,7 @@ ARGS ?=
 # pytest.mark.xdist_group and stays on one.
 TEST_WORKERS ?= 2
 
-.PHONY: run test bench d3rlpy compose-smoke docker-lock
+.PHONY: run test lint bench d3rlpy compose-smoke docker-lock
 
 $(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt fedora_tools/citylearn-requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -30,10 +30,20 @@ run: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/fedora bench $(ARGS)
 
+# The linter and the type checker run first: a finding fails before the suite has run for minutes.
+# The formatting is checked by `make lint`.
 # pytest exits 5 when it collects nothing: that is a failure here too.
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy common
 	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status
+
+# Lint, formatting and types (settings in pyproject.toml), without the tests.
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy common
 
 # The image built and the compose federation run on a private Docker engine (root; see docker/compose-smoke.sh).
 compose-smoke: $(STAMP)
