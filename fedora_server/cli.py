@@ -51,10 +51,10 @@ from common.runs.rundir import new_run_dir
 from common.tasks import TaskError, get_task
 from common.tasks.base import evaluate_behaviour, normalized_score
 from common.tasks.citylearn import CityLearnTask
-from common.tasks.citylearn import load_payload as load_citylearn_payload
 from common.tasks.citylearn import load_manifest as load_citylearn_manifest
-from common.tasks.mujoco import levels as mujoco_levels
+from common.tasks.citylearn import load_payload as load_citylearn_payload
 from common.tasks.mujoco import MujocoTask
+from common.tasks.mujoco import levels as mujoco_levels
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,

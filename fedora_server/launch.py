@@ -91,7 +91,7 @@ class ProcessGroup:
     reaper: subprocess.Popen | None = None
 
     def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
-        log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")
+        log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed once Popen holds it)
         process = subprocess.Popen(command, env=env, cwd=self.log_dir, stdin=subprocess.DEVNULL,
                                    stdout=subprocess.PIPE if stream_output else log_file,
                                    stderr=subprocess.STDOUT)
@@ -217,7 +217,7 @@ def make_loopback_certificates(directory: Path) -> Path:
     the directory (ca.crt, superlink.crt, superlink.key). Flower's open-source SuperLink authenticates no
     Control API user, so TLS is what keeps other local users from talking to it without the CA."""
     directory.mkdir(parents=True, exist_ok=True, mode=0o700)
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     ca_key, server_key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fedora run CA")])
     ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())

@@ -31,12 +31,12 @@ from __future__ import annotations
 
 import json
 import platform
-from importlib import metadata
 import shlex
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
+from importlib import metadata
 from pathlib import Path
 
 import gymnasium as gym
@@ -108,7 +108,8 @@ def library_versions() -> dict[str, str]:
 def run_dirs(env_id: str, seed: int, committed_root: Path | None = None, local_root: Path | None = None):
     """(committed dir, local dir) of a run. Seed 0 is ``behaviour-training/<env>``, others ``<env>__seed<N>``."""
     name = env_id if seed == 0 else f"{env_id}__seed{seed}"
-    return Path(committed_root or COMMITTED_RUNS_DIR) / name, Path(local_root or BEHAVIOUR_RUNS_DIR) / f"{env_id}__tqc__{seed}"
+    return (Path(committed_root or COMMITTED_RUNS_DIR) / name,
+            Path(local_root or BEHAVIOUR_RUNS_DIR) / f"{env_id}__tqc__{seed}")
 
 
 def evaluate_policy(
@@ -154,7 +155,8 @@ def export_actor(model, env_id: str) -> dict:
 
     def linear(name: str) -> dict[str, torch.Tensor]:
         kernel = np.asarray(params[name]["kernel"], dtype=np.float32)  # flax [in, out]; torch [out, in]
-        return {"weight": torch.from_numpy(kernel.T.copy()), "bias": torch.from_numpy(np.asarray(params[name]["bias"], dtype=np.float32).copy())}
+        bias = np.asarray(params[name]["bias"], dtype=np.float32)
+        return {"weight": torch.from_numpy(kernel.T.copy()), "bias": torch.from_numpy(bias.copy())}
 
     state_dict = {}
     for index, name in enumerate([*hidden_names, mean_name]):  # Sequential(Linear, ReLU, ..., Linear, Tanh)
@@ -330,7 +332,8 @@ def train_behaviour(
         how = "local buffer"
         if arrays is None:
             arrays = rollout_snapshots(
-                config.env_id, snapshot_schedule(run_dir / "actors", step), step, config.learning_starts, seed=config.seed + step
+                config.env_id, snapshot_schedule(run_dir / "actors", step), step, config.learning_starts,
+                seed=config.seed + step,
             )
             how = "buffer refilled by rolling out the committed snapshots"
         fill_buffer(model.replay_buffer, arrays)
@@ -526,7 +529,8 @@ def export_behaviours(
     expert_returns = _measure(best, env_id, eval_episodes)
     target = EXPERT_RETURN_TARGETS[env_id]
     if expert_returns.mean() >= target:
-        write_level("expert", best, best_step, expert_returns, {"expert_target": target, "selection": "best training evaluation"})
+        write_level("expert", best, best_step, expert_returns,
+                    {"expert_target": target, "selection": "best training evaluation"})
         medium_target = config.medium_fraction * float(expert_returns.mean())
     else:
         medium_target = config.medium_fraction * target

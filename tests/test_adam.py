@@ -95,7 +95,8 @@ data = TransitionDataset(rng.normal(size=(n, 3)).astype(np.float32), rng.uniform
                          rng.normal(size=n).astype(np.float32), rng.normal(size=(n, 3)).astype(np.float32),
                          np.zeros(n, dtype=np.float32), np.zeros(n, dtype=np.float32))
 spec = ModelSpec(3, 2, 1.0, (16, 16))
-learner = LocalLearner(spec, LocalObjective(True, 1.0, 1.0, True, 0.995, 0, 2.5, 0.99, 0.005, 0.2, 0.5, 2, 32), data, 3e-4, 3e-4, torch.device("cpu"), 0)
+learner = LocalLearner(spec, LocalObjective(True, 1.0, 1.0, True, 0.995, 0, 2.5, 0.99, 0.005, 0.2, 0.5, 2, 32), data,
+                       3e-4, 3e-4, torch.device("cpu"), 0)
 actor, critic = initial_vectors(spec, 0)
 learner.run_round(actor, critic, 4)
 learner.load_state_bytes(learner.state_bytes())

@@ -46,7 +46,8 @@ def write_snapshots(directory: Path, payloads: dict[int, dict]) -> None:
 
 def test_rollout_follows_the_snapshot_schedule(tmp_path):
     # uniform before step 100, then snapshot 100 (actions near -1), from step 200 snapshot 200 (near +1)
-    write_snapshots(tmp_path, {100: snapshot(100, mean_bias=-5.0, log_std=-10), 200: snapshot(200, mean_bias=5.0, log_std=-10)})
+    write_snapshots(tmp_path, {100: snapshot(100, mean_bias=-5.0, log_std=-10),
+                               200: snapshot(200, mean_bias=5.0, log_std=-10)})
     schedule = snapshot_schedule(tmp_path, 300)
     assert [step for step, _ in schedule] == [100, 200] and snapshot_schedule(tmp_path, 200)[-1][0] == 100
     arrays = rollout_snapshots("Hopper-v5", schedule, 300, learning_starts=100, seed=3)
@@ -150,7 +151,8 @@ def test_tqc_training_resumes_and_exports_the_deterministic_actor(tmp_path):
     run_dir, local_dir = tmp_path / "committed", tmp_path / "local"
     train_behaviour(config, run_dir, local_dir, progress=False)
     assert read_state(run_dir)["checkpoint_step"] == 300 and (local_dir / "buffer.npz").is_file()
-    assert [p.name for _, p in snapshot_schedule(run_dir / "actors", 10**9)] == ["step100.pt", "step200.pt", "step300.pt"]
+    schedule = snapshot_schedule(run_dir / "actors", 10**9)
+    assert [p.name for _, p in schedule] == ["step100.pt", "step200.pt", "step300.pt"]
 
     config.total_steps = 400  # resume on the same machine: the local buffer
     train_behaviour(config, run_dir, local_dir, progress=False)
@@ -166,6 +168,7 @@ def test_tqc_training_resumes_and_exports_the_deterministic_actor(tmp_path):
     model = behaviour_training.make_model(config, gymnasium.make("Hopper-v5"))
     assert behaviour_training.restore_learner(model, run_dir / "learner.msgpack") == 500
     observations = np.random.default_rng(0).standard_normal((4, OBS_DIM)).astype(np.float32)
-    expected = np.asarray(model.policy.actor_state.apply_fn(model.policy.actor_state.params, jnp.asarray(observations)).mode())
+    actor_state = model.policy.actor_state
+    expected = np.asarray(actor_state.apply_fn(actor_state.params, jnp.asarray(observations)).mode())
     act = behaviour_training.actor_from_payload(export_actor(model, "Hopper-v5"))
     np.testing.assert_allclose(act(observations), expected, atol=1e-5)

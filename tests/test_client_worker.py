@@ -106,7 +106,8 @@ def test_a_killed_worker_is_replaced(tmp_path, supernode):
 
 def test_the_clientapp_imports_no_torch():
     """What every deployed ClientApp process pays before its fit: the learner is the worker's to import."""
-    probe = "import sys, fedora_client.app; print(sorted(m for m in ('torch', 'common.runs.config') if m in sys.modules))"
+    probe = ("import sys, fedora_client.app; "
+             "print(sorted(m for m in ('torch', 'common.runs.config') if m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                           cwd=Path(__file__).resolve().parent.parent).stdout.strip() == "[]"
 

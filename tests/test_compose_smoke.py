@@ -40,7 +40,8 @@ def test_compose_smoke_builds_the_image_and_federates_through_a_supernode_crash(
     result = subprocess.CompletedProcess(smoke.args, smoke.returncode, stdout, stderr)
     if result.returncode == CANNOT_RUN:
         pytest.skip(result.stderr.strip().splitlines()[-1])
-    assert result.returncode == 0, f"compose-smoke.sh exited {result.returncode}:\n{result.stdout[-6000:]}\n{result.stderr[-6000:]}"
+    assert result.returncode == 0, (f"compose-smoke.sh exited {result.returncode}:\n"
+                                    f"{result.stdout[-6000:]}\n{result.stderr[-6000:]}")
     for step in ("image check: no .git", "insecure run finished", "named as dropped in round 2",
                  "restarted by Docker", "took part again", "passed"):
         assert step in result.stdout, f"compose-smoke.sh passed without '{step}':\n{result.stdout}"

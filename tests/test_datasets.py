@@ -57,7 +57,8 @@ def test_corrupt_and_missing_files(tmp_path):
 
 def test_width_mismatch_with_the_federated_model(tmp_path):
     dataset = synthetic_dataset(10, 3, 1)
-    with pytest.raises(DatasetError, match=r"site.npz: field 'observations' has width 3, the federated model expects 11"):
+    with pytest.raises(DatasetError,
+                       match=r"site.npz: field 'observations' has width 3, the federated model expects 11"):
         check_matches_model(dataset, 11, 1, "site.npz")
     with pytest.raises(DatasetError, match=r"field 'actions' has width 1, the federated model expects 3"):
         check_matches_model(dataset, 3, 3, "site.npz")

@@ -334,7 +334,8 @@ case $1 in
     run) printf "%s\\n" "FLWR_HOME=$FLWR_HOME" "$@" > "{record}"; echo "Loading project configuration... "
          echo "Successfully started run 7" ;;
     ls) [[ "$*" == "ls fedora --run-id 7 --format json" ]] || exit 9
-        printf '{{\\n  "success": true,\\n  "runs": [\\n    {{\\n      "run-id": "7",\\n      "status": "{status}"\\n    }}\\n  ]\\n}}\\n' ;;
+        printf '{{\\n  "success": true,\\n  "runs": [\\n    {{\\n      "run-id": "7",\\n\
+      "status": "{status}"\\n    }}\\n  ]\\n}}\\n' ;;
     *) exit 9 ;;
 esac
 """)

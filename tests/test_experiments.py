@@ -234,7 +234,8 @@ def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make
     assert blocks, "the README shows results through `fedora report --readme README.md` blocks"
     for block in blocks:
         results = json.loads((root / block["dir"] / "results.json").read_text())
-        assert block["body"] == readme_block(results), f"README block {block['dir']}: run `fedora report ... --readme README.md`"
+        assert block["body"] == readme_block(results), \
+            f"README block {block['dir']}: run `fedora report ... --readme README.md`"
 
 
 

@@ -121,7 +121,8 @@ def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tm
     completed = int(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["round"])
     assert 2 <= completed < 5 and not (run_dir / "summary.json").exists()
     started = time.monotonic()
-    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(run_dir), "--processes"],
+    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(run_dir),
+                              "--processes"],
                              cwd=REPO, capture_output=True, text=True, timeout=DEADLINE_S)
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"resuming {run_dir} after round {completed}" in resumed.stdout

@@ -34,7 +34,8 @@ def installed(tmp_path_factory) -> Path:
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     # --no-compile: byte-compiling every installed module (torch's thousands) took half the install here
     # (138 -> 68 s); Python compiles what the tests import, on import.
-    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-compile"]
+    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
+           "--no-compile"]
     for target in (TORCH, str(source)):
         step = subprocess.run([*pip, target], capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
         assert step.returncode == 0, f"pip install {target} failed:\n{step.stdout[-3000:]}\n{step.stderr[-3000:]}"

@@ -37,8 +37,8 @@ READY_S = 90  # a SuperLink up and its keys registered
 NODES_ONLINE_S = 60
 ROGUE_REFUSED_S = 60
 RUN_FINISHED_S = 150
-TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "eval_episodes=1", "final_eval_episodes=1",
-            "client_mix={expert: 1, random: 1}", "clients_per_round=2", "hidden_sizes=32,32"]
+TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "eval_episodes=1",
+            "final_eval_episodes=1", "client_mix={expert: 1, random: 1}", "clients_per_round=2", "hidden_sizes=32,32"]
 
 _unavailable = namespaces_unavailable() or (None if shutil.which("openssl") and shutil.which("ssh-keygen")
                                             else "openssl and ssh-keygen are needed by deploy/make-certs.sh")

@@ -19,8 +19,8 @@ from common.data.transitions import DatasetError
 from common.runs.config import load_config
 from common.runs.datasets import ensure_partition
 from common.tasks import get_task
-from common.tasks.mujoco.levels import build_dataset, build_partition, level_provenance, partition_provenance
 from common.tasks.mujoco import policies
+from common.tasks.mujoco.levels import build_dataset, build_partition, level_provenance, partition_provenance
 from common.tasks.mujoco.policies import build_actor_mlp
 from fedora_server.cli import main as fedora_main
 
@@ -61,7 +61,8 @@ def test_a_level_dataset_is_keyed_by_its_policy_file_and_rebuilt_when_it_changes
     first = build_partition("Hopper-v5", "medium=1", 100, tmp_path / "p1", **options)
     key = read_provenance(minari_root / "fedora/hopper/medium-v0")
     assert key == json.loads(json.dumps(level_provenance("Hopper-v5", "medium", behaviours_dir=behaviours)))
-    assert key["action_noise"] == 0.05 and key["versions"] == simulator_versions() and len(key["behaviour"]["sha256"]) == 64
+    assert key["action_noise"] == 0.05 and key["versions"] == simulator_versions()
+    assert len(key["behaviour"]["sha256"]) == 64
     assert read_partition_manifest(first)["provenance"] == json.loads(json.dumps(
         partition_provenance("Hopper-v5", "medium=1", 100, behaviours_dir=behaviours)))
     assert capsys.readouterr().err == ""
@@ -105,7 +106,8 @@ def test_a_stale_built_in_partition_is_rebuilt(tmp_path):
     partition = ensure_partition(config, progress=messages.append)
     manifest_path = partition / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
-    assert manifest["provenance"] == json.loads(json.dumps(get_task("pendulum").partition_provenance({"expert": 1}, 100, 0)))
+    provenance = get_task("pendulum").partition_provenance({"expert": 1}, 100, 0)
+    assert manifest["provenance"] == json.loads(json.dumps(provenance))
     messages.clear()
     assert ensure_partition(config, progress=messages.append) == partition and messages == []  # current: reused
     manifest["provenance"]["code"] = "0" * 64  # as if built by other behaviour code

@@ -47,7 +47,8 @@ def reply(name: str, actor: np.ndarray, critic: np.ndarray, value: float, size: 
           actor_fp: str | None = None) -> tuple[ClientProxy, FitRes]:
     metrics = {"client-name": name, "policy-value": value, "federated-policy-value": 0.0, "local-decay": 1.0,
                "local-steps": 7, "critic-loss": 0.1, "actor-loss": 0.2, "bc-loss": 0.3, "dataset-mean-reward": 1.0,
-               "actor-fingerprint": actor_fp or SPEC.actor_fingerprint(), "critic-fingerprint": SPEC.critic_fingerprint()}
+               "actor-fingerprint": actor_fp or SPEC.actor_fingerprint(),
+               "critic-fingerprint": SPEC.critic_fingerprint()}
     return NamedProxy(name), FitRes(Status(Code.OK, ""), ndarrays_to_parameters([actor, critic]), size, metrics)
 
 

@@ -390,7 +390,8 @@ def test_bench_refuses_zero_threads(capsys):
 def test_debug_adds_the_traceback_and_version_names_the_package(capsys):
     assert fedora_main(["--debug", "run", "--set", "rounds=0"]) == 2
     err = capsys.readouterr().err
-    assert "Traceback" in err and err.rstrip().splitlines()[-1] == "fedora: defaults + --set: field 'rounds' = 0; expected an integer >= 1"
+    assert "Traceback" in err
+    assert err.rstrip().splitlines()[-1] == "fedora: defaults + --set: field 'rounds' = 0; expected an integer >= 1"
     with pytest.raises(SystemExit) as exit_status:
         fedora_main(["--version"])
     assert exit_status.value.code == 0 and capsys.readouterr().out.startswith("fedora ")

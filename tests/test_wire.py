@@ -19,8 +19,9 @@ from fedora_client.app import app as client_app
 
 
 def test_one_round_sends_only_two_vectors_and_scalars(tmp_path):
-    config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=300", "client_mix={expert: 1}",
-                                "hidden_sizes=16,16", "batch_size=64", f"data_dir={tmp_path}"])
+    config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=300",
+                                "client_mix={expert: 1}", "hidden_sizes=16,16", "batch_size=64",
+                                f"data_dir={tmp_path}"])
     partition = ensure_partition(config, progress=lambda _: None)
     dataset_path = client_dataset_path(partition, 0)
     spec = get_task(config.task).model_spec(config.hidden_sizes)

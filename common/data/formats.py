@@ -28,6 +28,7 @@ import minari
 import numpy as np
 from minari.data_collector import EpisodeBuffer
 
+from common.data.provenance import PROVENANCE_FILE
 from common.data.transitions import (
     DATASET_FIELDS,
     DatasetError,
@@ -35,7 +36,6 @@ from common.data.transitions import (
     load_npz,
     validate,
 )
-from common.data.provenance import PROVENANCE_FILE
 from common.files import staged_directory, write_json
 
 # One episode as collected or stored: observations [T+1], actions, rewards, terminations, truncations [T].
@@ -177,7 +177,7 @@ def _load_minari_hdf5(file_path: Path) -> TransitionDataset:
         raise DatasetError(f"{file_path}: missing Minari data file")
     try:
         with h5py.File(file_path, "r") as file:
-            names = sorted((k for k in file.keys() if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
+            names = sorted((k for k in file if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
             episodes = []
             for name in names:  # h5py's low-level calls: twice as fast as file[name][key][()] for many small episodes
                 group = h5py.h5g.open(file.id, name.encode())
@@ -203,7 +203,7 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
         raise DatasetError(f"{path}: no such dataset file")
     try:
         with h5py.File(path, "r") as file:
-            if any(k.startswith("episode_") for k in file.keys()):
+            if any(k.startswith("episode_") for k in file):
                 return _load_minari_hdf5(path)  # a Minari main_data.hdf5 named directly
             arrays = {
                 key: file[key][()] for key in DATASET_FIELDS if key in file and isinstance(file[key], h5py.Dataset)

@@ -55,7 +55,7 @@ class TransitionDataset:
         return cumulative[ends + 1] - cumulative[starts]
 
     @staticmethod
-    def concatenate(parts: list["TransitionDataset"]) -> "TransitionDataset":
+    def concatenate(parts: list[TransitionDataset]) -> TransitionDataset:
         return TransitionDataset(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in DATASET_FIELDS})
 
 

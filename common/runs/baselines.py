@@ -66,7 +66,7 @@ def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Pat
         progress(recorder.record_round(server_round, None, evaluation, time.monotonic() - started,
                                        {f"normalized_score/{level}": score for level, score in by_level.items()}
                                        if evaluation is not None else None))
-    best = max(learners.values(), key=lambda l: l.policy_value(l.actor, l.critic))
+    best = max(learners.values(), key=lambda learner: learner.policy_value(learner.actor, learner.critic))
     export_policy(run_dir, best.actor)
     task.plot_policies(run_dir / "trajectories.png",
                        {f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""):

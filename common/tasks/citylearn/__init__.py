@@ -71,7 +71,8 @@ def load_payload(level: str, behaviours_dir: Path = BEHAVIOURS_DIR) -> dict:
         raise DatasetError(f"{path}: not a readable behaviour actor ({type(error).__name__}: {error})") from None
 
 
-def sampling_policy(payload: dict, rng: np.random.Generator, path: Path | str = "payload") -> Callable[[np.ndarray], np.ndarray]:
+def sampling_policy(payload: dict, rng: np.random.Generator,
+                    path: Path | str = "payload") -> Callable[[np.ndarray], np.ndarray]:
     """obs batch -> actions sampled from the snapshot's tanh-Gaussian policy, noise drawn from ``rng``."""
     actor = ExploringActor(payload, Path(path))
     return lambda observations: np.stack([actor(o, rng.standard_normal(ACTION_DIM)) for o in observations])

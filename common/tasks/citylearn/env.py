@@ -109,7 +109,8 @@ class CityLearnDistrictEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._week = int(self.np_random.integers(WEEKS)) if not options or "week" not in options else int(options["week"])
+        self._week = (int(self.np_random.integers(WEEKS)) if not options or "week" not in options
+                      else int(options["week"]))
         self._hour = 0
         self._idle = IDLE_IMPORTS(self._week, self.action_space.shape[0])
         return self._observe(start_citylearn_week(self._env, self._week)), {"week": self._week}

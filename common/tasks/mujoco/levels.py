@@ -218,7 +218,8 @@ def replay_episodes(env_id: str, seed: int = 0, behaviours_dir: str | Path | Non
     if [p.name for _, p in schedule] != list(manifest["snapshots"]):
         raise DatasetError(f"{path}: field 'snapshots' lists {manifest['snapshots']}, but "
                            f"{path.parent / 'medium-replay'} holds {[p.name for _, p in schedule]}")
-    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"], seed)
+    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"],
+                               seed)
     rows = replay_to_transitions(arrays)
     dataset = validate(rows, str(path))
     episodes = []
@@ -327,7 +328,8 @@ def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrit
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
     noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
-    description = f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
+    description = (f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, "
+                   f"{provenance['num_envs']} vector envs{noise}")
     if level == "medium-replay":
         description = (f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
                        f"{medium_replay_manifest(env_id, behaviours_dir)[0]}")
@@ -338,7 +340,7 @@ def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrit
 def first_episodes(dataset: TransitionDataset, transitions: int) -> TransitionDataset:
     """The dataset's first whole episodes holding >= ``transitions`` steps: what a build of that size collects
     (collection is deterministic and in order), so a partition does not depend on how large a cache grew."""
-    for start, stop in episode_bounds(dataset):
+    for _, stop in episode_bounds(dataset):
         if stop >= transitions:
             return TransitionDataset(**{field: getattr(dataset, field)[:stop] for field in DATASET_FIELDS})
     return dataset

@@ -77,7 +77,8 @@ def rollout_snapshots(
         observation = env.reset()[0] if terminated or truncated else next_observation
     env.close()
     return {
-        name: np.asarray(values, dtype=np.float32).reshape(steps, -1) if name in ("observations", "next_observations", "actions")
+        name: np.asarray(values, dtype=np.float32).reshape(steps, -1)
+        if name in ("observations", "next_observations", "actions")
         else np.asarray(values, dtype=np.float32)
         for name, values in rows.items()
     }

@@ -297,7 +297,7 @@ class Scene:
     def on_segment(
         start: tuple[float, float, float], goal: tuple[float, float], along: float, lateral: float,
         obstacle_radius: float = OBSTACLE_RADIUS,
-    ) -> "Scene":
+    ) -> Scene:
         """Obstacle at fraction ``along`` of the start-goal segment, ``lateral`` m to its left (CCW)."""
         sx, sy = start[0], start[1]
         ux, uy = goal[0] - sx, goal[1] - sy
@@ -435,4 +435,5 @@ class TurtleBotNavEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="common.tasks.turtlebot.env:TurtleBotNavEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    gymnasium.register(id=ENV_ID, entry_point="common.tasks.turtlebot.env:TurtleBotNavEnv",
+                       max_episode_steps=MAX_EPISODE_STEPS)
