@@ -8,13 +8,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from common.files import write_with  # noqa: E402
-from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy  # noqa: E402
-from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour  # noqa: E402
-from common.tasks.turtlebot.env import (  # noqa: E402
+from common.files import write_with
+from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy
+from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour
+from common.tasks.turtlebot.env import (
     GOAL_THRESHOLD,
     ROBOT_RADIUS,
     Scene,
