@@ -35,7 +35,7 @@ def write_json(path: str | Path, payload: Any) -> None:
         stream.write("\n")
 
 
-def write_with(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
+def write_with(path: str | Path, writer: Callable[[IO[bytes]], object]) -> None:
     """Atomically write ``path`` with ``writer(stream)``, e.g. ``torch.save`` or ``np.savez``."""
     with atomic_open(path, "wb") as stream:
         writer(stream)

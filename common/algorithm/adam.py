@@ -9,7 +9,7 @@ states and the batched learner's conversion are unchanged.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -21,7 +21,8 @@ class FusedAdam:
     """Adam over ``parameters`` (no weight decay, no amsgrad), one fused kernel call per step."""
 
     def __init__(self, parameters: list[torch.nn.Parameter], lr: float) -> None:
-        self.parameters, self.lr = list(parameters), lr
+        self.parameters: list[torch.Tensor] = list(parameters)
+        self.lr = lr
         self.first: list[torch.Tensor] = []
         self.second: list[torch.Tensor] = []
         self.steps: list[torch.Tensor] = []
@@ -37,7 +38,8 @@ class FusedAdam:
             self.second = [torch.zeros_like(p) for p in self.parameters]
             self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in self.parameters]
         torch._foreach_add_(self.steps, 1)
-        torch._fused_adam_(self.parameters, [p.grad for p in self.parameters], self.first, self.second, [],
+        grads = cast(list[torch.Tensor], [p.grad for p in self.parameters])  # backward gave each one a grad
+        torch._fused_adam_(self.parameters, grads, self.first, self.second, [],
                            self.steps, amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1],
                            weight_decay=0.0, eps=EPSILON, maximize=False)
 

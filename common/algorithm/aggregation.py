@@ -10,9 +10,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def client_weights(policy_values: Sequence[float], dataset_sizes: Sequence[float], temperature: float,
+def client_weights(policy_values: Sequence[float], dataset_sizes: ArrayLike, temperature: float,
                    weighting: str = "fedora", guard_band: float | None = None,
                    mean_rewards: Sequence[float] | None = None) -> np.ndarray:
     """Weights over the clients of one round; ``weighting`` picks FEDORA's rule, a FedAvg baseline or a
@@ -79,14 +80,14 @@ def weight_entropy(weights: np.ndarray) -> float:
     return float(-(positive * np.log(positive)).sum())
 
 
-def clip_to_median_band(values: Sequence[float], band: float) -> np.ndarray:
+def clip_to_median_band(values: ArrayLike, band: float) -> np.ndarray:
     """``values`` clipped to the median ± ``band``: one client's claim cannot move far from the crowd's."""
     values = np.asarray(values, dtype=np.float64)
     median = float(np.median(values))
     return np.clip(values, median - band, median + band)
 
 
-def clip_sizes(dataset_sizes: Sequence[float], ratio: float) -> np.ndarray:
+def clip_sizes(dataset_sizes: ArrayLike, ratio: float) -> np.ndarray:
     """|D_i| clipped to ``ratio`` times the lower median of the round's sizes: a client claiming 1e12
     transitions counts as ``ratio`` typical clients at most (with two clients, the smaller one is the median)."""
     sizes = np.asarray(dataset_sizes, dtype=np.float64)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -61,15 +62,19 @@ class TwinCritic(nn.Module):
         widths = (obs_dim + action_dim, *hidden_sizes, 1)
         self.layers = nn.ModuleList(EnsembleLinear(self.members, a, b) for a, b in zip(widths[:-1], widths[1:]))
 
+    @property
+    def ensemble_layers(self) -> list[EnsembleLinear]:
+        return cast(list[EnsembleLinear], list(self.layers))  # nn.ModuleList is not generic over its modules
+
     def forward(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Both heads: [2, batch]."""
         x = torch.cat([observations, actions], dim=-1).expand(self.members, -1, -1)
-        return ensemble_forward(list(self.layers), x)
+        return ensemble_forward(self.ensemble_layers, x)
 
     def q1(self, observations: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Only Q_1 (the head TD3 uses for the actor loss and FEDORA for J_i): [batch]."""
         x = torch.cat([observations, actions], dim=-1)
-        for index, layer in enumerate(self.layers):
+        for index, layer in enumerate(self.ensemble_layers):
             x = torch.addmm(layer.bias[0], x, layer.weight[0])
             if index < len(self.layers) - 1:
                 x = torch.relu(x)

@@ -81,6 +81,7 @@ class ClientReport:
         return cls(
             name=name if isinstance(name, str) else "",  # a missing name is the receiver's to give
             dataset_size=int(num_examples),
+            # _number casts each value to its field's type (int for local_steps), which mypy cannot follow
             update=LocalUpdate(parameters[0], parameters[1], LocalMetrics(**values)),  # type: ignore[arg-type]
             actor_fingerprint=_text(metrics, "actor-fingerprint"),
             critic_fingerprint=_text(metrics, "critic-fingerprint"),

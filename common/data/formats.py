@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 
 import gymnasium as gym
@@ -110,7 +111,7 @@ def read_minari_metadata(data_dir: Path) -> dict:
         raise DatasetError(f"{path}: not valid JSON ({error})") from None
 
 
-def episodes_to_dataset(episodes, source: str) -> TransitionDataset:
+def episodes_to_dataset(episodes: Iterable[Episode], source: str) -> TransitionDataset:
     parts: dict[str, list[np.ndarray]] = {f: [] for f in DATASET_FIELDS}
     for index, episode in enumerate(episodes):
         where = f"{source} episode_{index}"

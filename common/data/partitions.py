@@ -57,7 +57,7 @@ def partition_episodes(
     """Disjoint client datasets made of whole trajectories: client k of level L gets episodes of L's dataset,
     shuffled with ``seed``, until its size is as close as whole episodes allow to ``sizes[k]`` (at least one
     episode). An unfinished final episode in a source is marked truncated in the client's copy."""
-    sizes = [int(sizes)] * len(levels) if np.isscalar(sizes) else [int(s) for s in sizes]
+    sizes = [int(sizes)] * len(levels) if isinstance(sizes, int | np.integer) else [int(s) for s in sizes]
     if len(sizes) != len(levels):
         raise DatasetError(f"sizes: {len(sizes)} sizes given for {len(levels)} clients")
     if any(s <= 0 for s in sizes):
@@ -71,7 +71,8 @@ def partition_episodes(
         queues[level] = [bounds[i] for i in rng.permutation(len(bounds))]
     clients = []
     for k, (level, size) in enumerate(zip(levels, sizes)):
-        queue, taken, total = queues[level], [], 0
+        queue, total = queues[level], 0
+        taken: list[tuple[int, int]] = []
         while total < size:
             if not queue:
                 needed = sum(s for lv, s in zip(levels, sizes) if lv == level)

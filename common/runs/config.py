@@ -307,6 +307,7 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
                  "torch_threads", "parallel_clients"):
         require(getattr(config, name) >= 1, name, "an integer >= 1")
     require(config.eval_episodes >= 0 and config.final_eval_episodes >= 1, "final_eval_episodes", ">= 1")
+    assert config.personal_actor_layers is not None  # resolve() filled it from the algorithm's preset
     require(0 <= config.personal_actor_layers <= len(config.hidden_sizes), "personal_actor_layers",
             f"between 0 and {len(config.hidden_sizes)} (at least the first actor layer is federated)")
     require(0.0 < config.decay_rate <= 1.0, "decay_rate", "in (0, 1]")

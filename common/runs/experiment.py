@@ -75,9 +75,9 @@ def experiment_path(name: str | Path) -> Path:
     return packaged_or_path(name, PACKAGED_EXPERIMENTS, "experiment")
 
 
-def load_experiment(name: str | Path) -> Experiment:
+def load_experiment(source: str | Path) -> Experiment:
     """Read and check an experiment file; every error names the file and the key."""
-    path = experiment_path(name)
+    path = experiment_path(source)
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as error:
@@ -124,7 +124,7 @@ def plan_runs(experiment: Experiment, out: Path, overrides: Sequence[str] = (), 
     """Every (cell, seed) of the experiment as a resolved config and its run directory, seed by seed in grid
     order."""
     grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
-    seed_values = list(seeds) if seeds else [int(s) for s in experiment.grid.get("seed", [])]
+    seed_values: list[int | None] = list(seeds) if seeds else [int(s) for s in experiment.grid.get("seed", [])]
     command_line = parse_overrides(list(overrides))
     check_known_fields(command_line, "--set")
     runs = []

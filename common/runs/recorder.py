@@ -6,6 +6,7 @@ import csv
 import io
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -255,7 +256,7 @@ def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, 
 def export_policy(run_dir: Path, actor: Actor) -> Path:
     """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see README)."""
     linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
-    arrays = {"max_action": np.array(actor.max_action, dtype=np.float32)}
+    arrays: dict[str, Any] = {"max_action": np.array(actor.max_action, dtype=np.float32)}
     for index, layer in enumerate(linear_layers):
         arrays[f"W{index}"] = layer.weight.detach().cpu().numpy().T.copy()
         arrays[f"b{index}"] = layer.bias.detach().cpu().numpy().copy()
@@ -264,7 +265,7 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
     return path
 
 
-def numpy_policy(path: Path):
+def numpy_policy(path: Path) -> Callable[[np.ndarray], np.ndarray]:
     """The README's loader: ReLU MLP + tanh * max_action, numpy only."""
     weights = np.load(path)
     layers = sum(1 for key in weights.files if key.startswith("W"))

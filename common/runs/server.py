@@ -160,6 +160,7 @@ class FederatedServer:
         sizes = np.array([r.dataset_size for r in reports], dtype=np.float64)
         if config.value_guard:
             sizes = clip_sizes(sizes, config.dataset_size_ratio)
+        assert config.weighting is not None  # resolve() filled it from the algorithm's preset
         try:
             weights = client_weights(values, sizes, temperature, config.weighting,
                                      guard_band=config.value_guard_band if config.value_guard else None,

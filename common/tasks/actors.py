@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
@@ -19,6 +21,13 @@ from common.data.transitions import DatasetError
 
 ACTOR_FORMAT = "fedora-behaviour-actor-v1"
 LOG_STD_RANGE = (-20.0, 2.0)  # sbx's SquashedGaussianActor clips the log-std to this
+
+
+def action_bounds(space: gym.Space) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of a continuous action space: the actors here output a bounded vector, never a choice."""
+    if not isinstance(space, gym.spaces.Box):
+        raise DatasetError(f"action space {space}: expected a continuous box (gymnasium.spaces.Box)")
+    return space.low, space.high
 
 
 def build_actor_mlp(obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...] | list[int]) -> nn.Sequential:
@@ -56,7 +65,7 @@ class ExploringActor:
             raise DatasetError(f"{path}: snapshot has no log_std_head (only the deterministic actor); cannot explore")
         net = build_actor_mlp(payload["obs_dim"], payload["action_dim"], payload["hidden_sizes"])
         net.load_state_dict(payload["state_dict"])
-        self.features, self.mean = net[:-2], net[-2]  # [..., Linear, Tanh]: the features, the mean head
+        self.features, self.mean = net[:-2], cast(nn.Linear, net[-2])  # [..., Linear, Tanh]: features, mean head
         self.log_std = torch.nn.Linear(self.mean.in_features, self.mean.out_features)
         self.log_std.load_state_dict(payload["log_std_head"])
         self.low = np.asarray(payload["action_low"], dtype=np.float32)

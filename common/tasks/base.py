@@ -98,9 +98,12 @@ class Task:
     def model_spec(self, hidden_sizes: tuple[int, ...]) -> ModelSpec:
         """Network shapes from the environment's spaces; the action space must be a symmetric box."""
         env = self.make_env()
-        low, high = env.action_space.low, env.action_space.high
-        obs_dim, action_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
+        space = env.action_space
         env.close()
+        if not isinstance(space, gym.spaces.Box):
+            raise TaskError(f"task {self.name!r}: action space {space} is not a box (continuous actions)")
+        low, high = space.low, space.high
+        obs_dim, action_dim = int(np.prod(env.observation_space.shape or ())), int(np.prod(space.shape))
         if not np.allclose(low, -high) or not np.allclose(high, high.flat[0]):
             raise TaskError(f"task {self.name!r}: action space [{low}, {high}] is not a symmetric box with one bound")
         return ModelSpec(obs_dim, action_dim, float(high.flat[0]), tuple(hidden_sizes))
@@ -108,7 +111,10 @@ class Task:
     def data_provenance(self) -> dict:
         """What the task's behaviour data depend on: its environment and behaviour code (this module, and its
         package's when it is one, with :mod:`common.tasks.base`) and the simulator versions."""
-        module = Path(sys.modules[type(self).__module__].__file__)
+        source = sys.modules[type(self).__module__].__file__
+        if source is None:  # defined interactively: no code to fingerprint
+            raise TaskError(f"task {self.name!r}: its module {type(self).__module__} has no source file")
+        module = Path(source)
         files = sorted(module.parent.glob("*.py")) if module.name == "__init__.py" else [module]
         return {"task": self.name, "env_id": self.env_id, "code": files_sha256([Path(__file__), *files]),
                 "versions": simulator_versions()}

@@ -78,7 +78,8 @@ def sampling_policy(payload: dict, rng: np.random.Generator,
     return lambda observations: np.stack([actor(o, rng.standard_normal(ACTION_DIM)) for o in observations])
 
 
-def level_policy(level: str, rng: np.random.Generator, behaviours_dir: Path = BEHAVIOURS_DIR):
+def level_policy(level: str, rng: np.random.Generator,
+                 behaviours_dir: Path = BEHAVIOURS_DIR) -> Callable[[np.ndarray], np.ndarray]:
     """obs batch -> action batch of a level as it collects data (see the module docstring)."""
     if level == "random":
         return lambda observations: rng.uniform(-1.0, 1.0, (len(observations), ACTION_DIM)).astype(np.float32)
@@ -107,7 +108,8 @@ def week_returns(act: Callable[[np.ndarray], np.ndarray] | None, weeks: list[int
     ``seed``), the weeks stepped side by side so an actor runs on batches; ``envs`` (one per week, reused
     across calls) saves building them."""
     own = envs is None
-    envs = [gym.make(ENV_ID) for _ in weeks] if own else envs
+    if envs is None:
+        envs = [gym.make(ENV_ID) for _ in weeks]
     observations = np.stack([env.reset(seed=seed, options={"week": week})[0] for env, week in zip(envs, weeks)])
     rng = np.random.default_rng(seed)
     returns, done = np.zeros(len(envs)), False
@@ -115,10 +117,11 @@ def week_returns(act: Callable[[np.ndarray], np.ndarray] | None, weeks: list[int
         actions = rng.uniform(-1.0, 1.0, (len(envs), ACTION_DIM)) if act is None else act(observations)
         steps = [env.step(action) for env, action in zip(envs, actions)]
         observations = np.stack([step[0] for step in steps])
-        returns += [step[1] for step in steps]
+        returns += [float(step[1]) for step in steps]
         done = all(step[3] for step in steps)  # every week has the same length
-    for env in envs if own else ():
-        env.close()
+    if own:
+        for env in envs:
+            env.close()
     return returns
 
 

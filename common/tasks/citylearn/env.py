@@ -54,7 +54,7 @@ class _IdleImports:
     """I_t^idle for each week, simulated once per process with every store idle."""
 
     def __init__(self) -> None:
-        self._env = None
+        self._env: CityLearnEnv | None = None
         self._weeks: dict[int, np.ndarray] = {}
 
     def __call__(self, week: int, action_dim: int) -> np.ndarray:
@@ -78,7 +78,7 @@ def _make_citylearn() -> CityLearnEnv:
     return CityLearnEnv(district_schema())
 
 
-def start_citylearn_week(env, week: int) -> list:
+def start_citylearn_week(env: CityLearnEnv, week: int) -> list:
     """Reset a CityLearn environment to the first hour of ``week`` (0-based); its raw observations."""
     start = week * EPISODE_HOURS
     env.episode_time_steps = [(start, start + EPISODE_HOURS - 1)]
@@ -107,15 +107,15 @@ class CityLearnDistrictEnv(gymnasium.Env):
         scaled = (np.asarray(raw[0], dtype=np.float64) - self._low) / self._span
         return np.clip(scaled, 0.0, 1.0).astype(np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._week = (int(self.np_random.integers(WEEKS)) if not options or "week" not in options
                       else int(options["week"]))
         self._hour = 0
-        self._idle = IDLE_IMPORTS(self._week, self.action_space.shape[0])
+        self._idle = IDLE_IMPORTS(self._week, len(self._action_bound))
         return self._observe(start_citylearn_week(self._env, self._week)), {"week": self._week}
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         scaled = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0) * self._action_bound
         raw, reward, terminated, truncated, _ = self._env.step([scaled.tolist()])
         saved = float(self._idle[self._hour]) - _grid_import(reward)

@@ -15,6 +15,7 @@ import os
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -40,6 +41,7 @@ from common.data.provenance import (
     simulator_versions,
 )
 from common.data.transitions import DATASET_FIELDS, DatasetError, TransitionDataset, validate
+from common.tasks.actors import action_bounds
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,
@@ -127,7 +129,8 @@ def level_action_noise(env_id: str, level: str, action_noise: float | None) -> f
     return TASK_ACTION_NOISE.get(env_id, {}).get(level, DEFAULT_ACTION_NOISE[level])
 
 
-def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress):
+def _collect(env_id: str, level: str, transitions: int, seed: int, num_envs: int, action_noise: float | None,
+             behaviours_dir: str | Path | None, progress: bool) -> list[Episode]:
     action_noise = level_action_noise(env_id, level, action_noise)
 
     policy = load_behaviour_policy(env_id, level, behaviours_dir, seed=seed)
@@ -135,9 +138,9 @@ def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviour
     envs = gym.vector.SyncVectorEnv(
         [lambda: gym.make(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
     )
-    low, high = envs.single_action_space.low, envs.single_action_space.high
+    low, high = action_bounds(envs.single_action_space)
     observations, _ = envs.reset(seed=seed)
-    running = [
+    running: list[dict[str, list[Any]]] = [
         {"observations": [observations[i].copy()], "actions": [], "rewards": [], "terminations": [], "truncations": []}
         for i in range(num_envs)
     ]
@@ -322,7 +325,8 @@ def build_dataset(
     return dataset_id
 
 
-def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrite, behaviours_dir) -> None:
+def _write_built(env_id: str, level: str, dataset_id: str, episodes: list[Episode], provenance: dict,
+                 root: str | Path | None, overwrite: bool, behaviours_dir: str | Path | None) -> None:
     try:
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
@@ -378,7 +382,7 @@ def client_levels(spec: str | Mapping[str, int]) -> list[str]:
 
 def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
     env = gym.make(env_id)
-    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    obs_dim, action_dim = int(np.prod(env.observation_space.shape or ())), int(np.prod(env.action_space.shape or ()))
     env.close()
     if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
         raise DatasetError(f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
@@ -387,7 +391,7 @@ def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
 
 def _client_sizes(counts: Mapping[str, int], sizes: int | Sequence[int]) -> list[int]:
     levels = client_levels(counts)
-    size_list = [int(sizes)] * len(levels) if np.isscalar(sizes) else [int(s) for s in sizes]
+    size_list = [int(sizes)] * len(levels) if isinstance(sizes, int | np.integer) else [int(s) for s in sizes]
     if len(size_list) != len(levels):
         raise DatasetError(f"sizes: {len(size_list)} sizes given for {len(levels)} clients")
     return size_list
@@ -402,7 +406,9 @@ def source_provenance(source: str | Path) -> dict:
     return {"source": str(source), "sha256": files_sha256(files)}
 
 
-def _built_level(env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress):
+def _built_level(env_id: str, level: str, needed: int, wanted: dict, root_path: Path, num_envs: int,
+                 action_noise: float | None, behaviours_dir: str | Path | None,
+                 progress: bool) -> tuple[TransitionDataset, dict]:
     """The level's cached Minari dataset, (re)built when missing, too small or stale; cut to what a build of
     ``needed`` transitions holds."""
     dataset_id = dataset_id_for(env_id, level)

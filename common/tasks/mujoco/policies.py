@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +20,12 @@ import torch
 
 from common.data.provenance import SIMULATOR_PACKAGES, simulator_versions
 from common.data.transitions import DatasetError
-from common.tasks.actors import ACTOR_FORMAT, actor_from_payload, build_actor_mlp  # noqa: F401 (re-exported)
+from common.tasks.actors import (  # noqa: F401 (ACTOR_FORMAT, build_actor_mlp: re-exported)
+    ACTOR_FORMAT,
+    action_bounds,
+    actor_from_payload,
+    build_actor_mlp,
+)
 from common.tasks.base import normalized_score as base_normalized_score
 
 LEVELS = ("random", "medium", "medium-replay", "expert")
@@ -79,9 +85,8 @@ def load_behaviour_policy(
         raise DatasetError(f"level: '{level}' is a replay buffer, not a policy; it has no behaviour policy to load")
     if level == "random":
         env = gym.make(env_id)  # only the action bounds are needed
-        space = env.action_space
+        low, high = (bound.astype(np.float32) for bound in action_bounds(env.action_space))
         env.close()
-        low, high = space.low.astype(np.float32), space.high.astype(np.float32)
         rng = np.random.default_rng(seed)
         return lambda observations: rng.uniform(low, high, size=(len(observations), len(low))).astype(np.float32)
     path = committed_file(env_id, level, ".pt", behaviours_dir)
@@ -115,7 +120,8 @@ def reference_returns(
     return returns[0], returns[1]
 
 
-def normalized_score(env_id: str, episode_return, reference: str = "v5", behaviours_dir: str | Path | None = None):
+def normalized_score(env_id: str, episode_return: Any, reference: str = "v5",
+                     behaviours_dir: str | Path | None = None) -> Any:
     """:func:`common.tasks.base.normalized_score` against the committed (``v5``) or D4RL's references."""
     return base_normalized_score(episode_return, reference_returns(env_id, reference, behaviours_dir))
 

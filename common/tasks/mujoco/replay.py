@@ -10,13 +10,14 @@ the buffer itself: the learner changes every step, a snapshot stands for the 10k
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from common.data.transitions import DatasetError
-from common.tasks.actors import ExploringActor
+from common.tasks.actors import ExploringActor, action_bounds
 
 # The replay buffer's fields (stable-baselines3's names): ``dones`` are terminations or truncations,
 # ``timeouts`` the truncations among them.
@@ -56,17 +57,18 @@ def rollout_snapshots(
         )
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
-    low, high = env.action_space.low, env.action_space.high
-    rows = {name: [] for name in BUFFER_FIELDS}
+    low, high = action_bounds(env.action_space)
+    rows: dict[str, list[Any]] = {name: [] for name in BUFFER_FIELDS}
     pending = list(schedule)
-    actor = None
+    actor: ExploringActor | None = None
     observation, _ = env.reset(seed=seed)
     for t in range(steps):
         while pending and pending[0][0] <= t:
             actor = load_snapshot(pending.pop(0)[1])
         if t < learning_starts:
             action = rng.uniform(low, high).astype(np.float32)
-        else:
+        else:  # the check above: a snapshot is loaded by learning_starts
+            assert actor is not None
             action = actor(observation, rng.standard_normal(len(low))).astype(np.float32)
         next_observation, reward, terminated, truncated, _ = env.step(action)
         for name, value in zip(

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -117,7 +118,7 @@ class BehaviourPolicy:
 class GoToGoal(BehaviourPolicy):
     level = "collides"
 
-    def command(self, observation):
+    def command(self, observation: np.ndarray) -> tuple[float, float]:
         distance, heading_error, _ = decode_observation(observation)
         return steer(heading_error, distance)
 
@@ -128,10 +129,10 @@ class ReactiveAvoid(BehaviourPolicy):
     level = "expert"
     beams = np.arange(len(BEAM_ANGLES))
 
-    def reset(self):
+    def reset(self) -> None:
         self.side = 0.0
 
-    def command(self, observation):
+    def command(self, observation: np.ndarray) -> tuple[float, float]:
         distance, heading_error, lidar = decode_observation(observation)
         offset = avoidance_offset(heading_error, lidar, self.beams, self.side)
         self.side = float(np.sign(offset))
@@ -149,12 +150,12 @@ class FixedDetour(BehaviourPolicy):
 
     level = "fixed-avoid"
 
-    def reset(self):
-        self.pose = None  # (x, y, θ) in the frame of the robot's start pose
-        self.goal = None
-        self.waypoint = None
+    def reset(self) -> None:
+        self.pose: np.ndarray | None = None  # (x, y, θ) in the frame of the robot's start pose; None: not planned
+        self.goal = np.zeros(2)
+        self.waypoint: np.ndarray | None = None
 
-    def command(self, observation):
+    def command(self, observation: np.ndarray) -> tuple[float, float]:
         distance, heading_error, _ = decode_observation(observation)
         if self.pose is None:
             self.pose = np.zeros(3)
@@ -171,7 +172,8 @@ class FixedDetour(BehaviourPolicy):
         v, omega = steer(target, distance)
         return v, omega
 
-    def executed(self, action):
+    def executed(self, action: np.ndarray) -> None:
+        assert self.pose is not None, "command() plans before the first action is executed"
         v, omega = TurtleBotNavEnv.scale_action(action)
         self.pose = TurtleBotNavEnv.kinematics(self.pose, v, omega)
 
@@ -187,7 +189,7 @@ def make_behaviour(level: str, rng: np.random.Generator, noise_std: float = ACTI
     return _POLICIES[level](rng, noise_std)
 
 
-def run_episode(env: gymnasium.Env, policy: Callable[[np.ndarray], np.ndarray], **reset_kwargs) -> dict:
+def run_episode(env: gymnasium.Env, policy: Callable[[np.ndarray], np.ndarray], **reset_kwargs: Any) -> dict:
     """One episode; returns return, length and the final info flags."""
     observation, info = env.reset(**reset_kwargs)
     if hasattr(policy, "reset"):
@@ -195,14 +197,14 @@ def run_episode(env: gymnasium.Env, policy: Callable[[np.ndarray], np.ndarray], 
     total, steps, done = 0.0, 0, False
     while not done:
         observation, reward, terminated, truncated, info = env.step(policy(observation))
-        total += reward
+        total += float(reward)
         steps += 1
         done = terminated or truncated
     flags = {key: bool(info[key]) for key in ("is_success", "is_collision", "out_of_bounds")}
     return {"return": total, "length": steps, **flags}
 
 
-def behaviour_stats(level: str, episodes: int = 100, seed: int = 0, **env_kwargs) -> dict[str, float]:
+def behaviour_stats(level: str, episodes: int = 100, seed: int = 0, **env_kwargs: Any) -> dict[str, float]:
     """Success rate, collision rate, out-of-bounds rate, mean return and mean length of one behaviour."""
     env = TurtleBotNavEnv(**env_kwargs)
     policy = make_behaviour(level, np.random.default_rng(seed))

@@ -304,7 +304,8 @@ class Scene:
         length = math.hypot(ux, uy)
         nx, ny = -uy / length, ux / length
         obstacle = (float(sx + along * ux + lateral * nx), float(sy + along * uy + lateral * ny))
-        return Scene(start=tuple(map(float, start)), goal=tuple(map(float, goal)), obstacle=obstacle,
+        return Scene(start=(float(start[0]), float(start[1]), float(start[2])), goal=(float(goal[0]), float(goal[1])),
+                     obstacle=obstacle,
                      obstacle_radius=obstacle_radius)
 
 
@@ -377,28 +378,39 @@ class TurtleBotNavEnv(gymnasium.Env):
             [x + dt * v * math.cos(theta), y + dt * v * math.sin(theta), wrap_angle(float(theta + dt * omega))]
         )
 
+    def _scene(self) -> Scene:
+        if self.scene is None:
+            raise RuntimeError("TurtleBotNavEnv used before reset")
+        return self.scene
+
+    def _pose(self) -> tuple[float, float, float]:
+        x, y, theta = self.pose
+        return float(x), float(y), float(theta)
+
     def lidar_fraction(self) -> np.ndarray:
         """Per-beam reading / max count at the current pose."""
-        disc = None if self.scene.obstacle is None else (*self.scene.obstacle, self.scene.obstacle_radius)
-        counts, max_counts = disc_lidar_scan(tuple(self.pose), disc)
+        scene = self._scene()
+        disc = None if scene.obstacle is None else (*scene.obstacle, scene.obstacle_radius)
+        counts, max_counts = disc_lidar_scan(self._pose(), disc)
         return counts / max_counts
 
     def _observe(self, lidar: np.ndarray) -> np.ndarray:
-        errors = goal_errors(tuple(self.pose), self.scene.goal)
+        errors = goal_errors(self._pose(), self._scene().goal)
         head = [min(errors["distance"] / DISTANCE_SCALE, 4.0), math.sin(errors["heading"]), math.cos(errors["heading"])]
         return np.concatenate([head, lidar]).astype(np.float32)
 
     def _collided(self) -> bool:
-        if self.scene.obstacle is None:
+        scene = self._scene()
+        if scene.obstacle is None:
             return False
-        ox, oy = self.scene.obstacle
-        return math.hypot(self.pose[0] - ox, self.pose[1] - oy) < self.scene.obstacle_radius + ROBOT_RADIUS
+        ox, oy = scene.obstacle
+        return math.hypot(self.pose[0] - ox, self.pose[1] - oy) < scene.obstacle_radius + ROBOT_RADIUS
 
     def _out_of_bounds(self) -> bool:
-        x_min, x_max, y_min, y_max = self.scene.boundary
+        x_min, x_max, y_min, y_max = self._scene().boundary
         return not (x_min <= self.pose[0] <= x_max and y_min <= self.pose[1] <= y_max)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options and options.get("scene") is not None:
             self.scene = _as_scene(options["scene"])
@@ -411,17 +423,17 @@ class TurtleBotNavEnv(gymnasium.Env):
         lidar = self.lidar_fraction()
         return self._observe(lidar), {"is_success": False, "is_collision": False, "out_of_bounds": False}
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.scene is None:
             raise RuntimeError("TurtleBotNavEnv.step called before reset")
         v, omega = self.scale_action(action)
         self.pose = self.kinematics(self.pose, v, omega)
         self.steps += 1
         lidar = self.lidar_fraction()
-        success = reached_goal(tuple(self.pose), self.scene.goal)
+        success = reached_goal(self._pose(), self.scene.goal)
         out = self._out_of_bounds()
         collided = self._collided()
-        reward = navigation_reward(tuple(self.pose), self.scene.goal, lidar, collided=collided, out_of_bounds=out,
+        reward = navigation_reward(self._pose(), self.scene.goal, lidar, collided=collided, out_of_bounds=out,
                                    lidar_weight=self.lidar_reward_weight)
         terminated = success or out or collided
         truncated = (not terminated) and self.steps >= self.max_steps

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -90,7 +91,7 @@ def plot_trajectories(
         plt.close(figure)
 
 
-def line_style(label: str) -> dict[str, str]:
+def line_style(label: str) -> dict[str, Any]:
     """Behaviours dashed in their level's colour; learned policies solid in their algorithm's."""
     if label.startswith("behaviour: "):
         return {"color": LEVEL_COLOURS.get(label.removeprefix("behaviour: "), "grey"), "ls": "--"}
