@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -21,10 +20,11 @@ import subprocess
 import sys
 import time
 import tomllib
-from functools import cache
 from pathlib import Path
 
 import pytest
+
+from tests.compose_binary import compose_command
 
 pytestmark = pytest.mark.xdist_group("test_deploy_files")  # one pytest worker: its tests share the certificates
 
@@ -43,28 +43,6 @@ def _tool(name: str) -> str | None:
     for candidate in (shutil.which(name), Path(sys.executable).parent / name):
         if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
             return str(candidate)
-    return None
-
-
-PLUGIN_DIRS = [Path.home() / ".docker" / "cli-plugins", Path("/usr/local/lib/docker/cli-plugins"),
-               Path("/usr/libexec/docker/cli-plugins"), Path("/usr/lib/docker/cli-plugins")]
-
-
-@cache
-def compose_command() -> tuple[str, ...] | None:
-    """Docker Compose v2: ``docker compose``, else the plugin binary on its own, else the one in compose-go."""
-    docker = shutil.which("docker")
-    if docker and subprocess.run([docker, "compose", "version"], capture_output=True, timeout=30).returncode == 0:
-        return (docker, "compose")
-    candidates = [directory / "docker-compose" for directory in PLUGIN_DIRS]
-    spec = importlib.util.find_spec("compose")
-    if spec is not None and spec.origin is not None:
-        candidates.append(Path(spec.origin).parent / "docker-compose")  # its Python entry point hides exit codes
-    for binary in candidates:
-        if binary.is_file() and os.access(binary, os.X_OK):
-            version = subprocess.run([str(binary), "version"], capture_output=True, text=True, timeout=30)
-            if version.returncode == 0 and "v2." in version.stdout:
-                return (str(binary),)
     return None
 
 

@@ -68,14 +68,9 @@ def inspect_source(source):
 def level_from_name(name):
     return level_from_any_name(name, LEVELS)
 
+
+pytestmark = pytest.mark.usefixtures("minari_root")  # every test builds under a Minari root of its own (conftest)
 OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5's
-
-
-@pytest.fixture(autouse=True)
-def minari_root(tmp_path, monkeypatch) -> Path:
-    root = tmp_path / "minari"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    return root
 
 
 def synthetic_episodes(lengths, seed=0, terminal_every=2, obs_offset=0.0) -> list[dict[str, np.ndarray]]:

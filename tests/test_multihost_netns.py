@@ -24,9 +24,8 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from netns_helpers import Network, Processes, namespaces_unavailable
-from test_deploy_files import compose_command
+from tests.compose_binary import compose_command
+from tests.netns_helpers import Network, Processes, namespaces_unavailable
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = REPO_ROOT / "deploy"

@@ -24,14 +24,8 @@ from common.tasks.mujoco.levels import build_dataset, build_partition, level_pro
 from common.tasks.mujoco.policies import build_actor_mlp
 from fedora_server.cli import main as fedora_main
 
+pytestmark = pytest.mark.usefixtures("minari_root")  # every test builds under a Minari root of its own (conftest)
 OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5's
-
-
-@pytest.fixture(autouse=True)
-def minari_root(tmp_path, monkeypatch) -> Path:
-    root = tmp_path / "minari"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    return root
 
 
 def test_difference_names_each_changed_field():

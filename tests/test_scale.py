@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
-from tests.test_end_to_end import run_fedora
+from tests.cli_runs import run_fedora
 
 
 def test_fifty_clients_twenty_sampled_per_round(tmp_path):

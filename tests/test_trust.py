@@ -36,7 +36,7 @@ from common.tasks import get_task
 from fedora_client.app import app as client_app
 from fedora_server.app import server_fn
 from fedora_server.cli import main as fedora_main
-from tests.test_strategy import SPEC, make_strategy, reply
+from tests.strategy_rounds import SPEC, make_strategy, reply
 
 # --- weights: sum to one, the cap holds, a liar's claim buys a bounded share whatever the scale of J -----
 
