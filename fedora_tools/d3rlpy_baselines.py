@@ -30,8 +30,6 @@ from common.seeds import evaluation_seed
 from common.tasks import get_task
 from common.tasks.base import rollout
 
-D3RLPY_ALGORITHMS = ("cql", "iql")
-
 
 def make_algorithm(config: ExperimentConfig) -> Any:
     encoder = d3rlpy.models.encoders.VectorEncoderFactory(hidden_units=list(config.hidden_sizes))

@@ -61,10 +61,6 @@ class EpisodeStats:
     success_rate: float
     collision_rate: float
 
-    def as_dict(self) -> dict[str, float]:
-        return {"mean_return": self.mean_return, "std_return": self.std_return,
-                "success_rate": self.success_rate, "collision_rate": self.collision_rate}
-
 
 @dataclass(frozen=True)
 class Task:

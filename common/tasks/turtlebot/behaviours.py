@@ -216,15 +216,3 @@ def behaviour_stats(level: str, episodes: int = 100, seed: int = 0, **env_kwargs
         "mean_return": float(np.mean([r["return"] for r in results])),
         "mean_length": float(np.mean([r["length"] for r in results])),
     }
-
-
-def format_behaviour_stats(episodes: int = 100, seed: int = 0, levels: tuple[str, ...] = BEHAVIOUR_LEVELS) -> str:
-    """A table of :func:`behaviour_stats` for each level (for a CLI to print)."""
-    lines = [f"{'behaviour':<14} {'success':>8} {'collision':>9} {'out':>5} {'return':>8} {'length':>7}"]
-    for level in levels:
-        s = behaviour_stats(level, episodes, seed)
-        lines.append(
-            f"{level:<14} {s['success_rate']:>8.2f} {s['collision_rate']:>9.2f} {s['out_of_bounds_rate']:>5.2f} "
-            f"{s['mean_return']:>8.1f} {s['mean_length']:>7.1f}"
-        )
-    return "\n".join(lines)

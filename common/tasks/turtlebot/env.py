@@ -143,11 +143,6 @@ def beam_endpoints(angles: np.ndarray, range_cells: int) -> np.ndarray:
     return ends
 
 
-def lidar_max_counts(angles: np.ndarray, range_cells: int) -> np.ndarray:
-    """The reading of each beam with nothing in range: ``max(|ex|, |ey|)`` free cells after the robot's."""
-    return np.abs(beam_endpoints(angles, range_cells)).max(axis=-1)
-
-
 def lidar_scan(grid: np.ndarray, origin: tuple[int, int], angles: np.ndarray, range_cells: int) -> np.ndarray:
     """Simulated LIDAR counts ``[B]`` on a boolean occupancy grid (``grid[i, j]`` True = occupied).
 
