@@ -24,9 +24,8 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from netns_helpers import Network, Processes, namespaces_unavailable  # noqa: E402
-from test_deploy_files import compose_command  # noqa: E402
+from tests.compose_binary import compose_command
+from tests.netns_helpers import Network, Processes, namespaces_unavailable
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = REPO_ROOT / "deploy"
@@ -37,8 +36,8 @@ READY_S = 90  # a SuperLink up and its keys registered
 NODES_ONLINE_S = 60
 ROGUE_REFUSED_S = 60
 RUN_FINISHED_S = 150
-TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "eval_episodes=1", "final_eval_episodes=1",
-            "client_mix={expert: 1, random: 1}", "clients_per_round=2", "hidden_sizes=32,32"]
+TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "eval_episodes=1",
+            "final_eval_episodes=1", "client_mix={expert: 1, random: 1}", "clients_per_round=2", "hidden_sizes=32,32"]
 
 _unavailable = namespaces_unavailable() or (None if shutil.which("openssl") and shutil.which("ssh-keygen")
                                             else "openssl and ssh-keygen are needed by deploy/make-certs.sh")

@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 
 import gymnasium as gym
@@ -28,6 +29,7 @@ import minari
 import numpy as np
 from minari.data_collector import EpisodeBuffer
 
+from common.data.provenance import PROVENANCE_FILE
 from common.data.transitions import (
     DATASET_FIELDS,
     FLAG_FIELDS,
@@ -37,7 +39,6 @@ from common.data.transitions import (
     load_npz,
     validate,
 )
-from common.data.provenance import PROVENANCE_FILE
 from common.files import staged_directory, write_json
 
 MAX_COMPRESSION = 1000  # declared bytes per stored byte a compressed HDF5 dataset may claim (gzip's limit is ~1032)
@@ -113,7 +114,7 @@ def read_minari_metadata(data_dir: Path) -> dict:
         raise DatasetError(f"{path}: not valid JSON ({error})") from None
 
 
-def episodes_to_dataset(episodes, source: str) -> TransitionDataset:
+def episodes_to_dataset(episodes: Iterable[Episode], source: str) -> TransitionDataset:
     parts: dict[str, list[np.ndarray]] = {f: [] for f in DATASET_FIELDS}
     for index, episode in enumerate(episodes):
         where = f"{source} episode_{index}"
@@ -180,7 +181,7 @@ def _load_minari_hdf5(file_path: Path) -> TransitionDataset:
         raise DatasetError(f"{file_path}: missing Minari data file")
     try:
         with h5py.File(file_path, "r") as file:
-            names = sorted((k for k in file.keys() if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
+            names = sorted((k for k in file if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
             episodes = []
             for name in names:  # h5py's low-level calls: twice as fast as file[name][key][()] for many small episodes
                 group = h5py.h5g.open(file.id, name.encode())
@@ -219,7 +220,7 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
         raise DatasetError(f"{path}: no such dataset file")
     try:
         with h5py.File(path, "r") as file:
-            if any(k.startswith("episode_") for k in file.keys()):
+            if any(k.startswith("episode_") for k in file):
                 return _load_minari_hdf5(path)  # a Minari main_data.hdf5 named directly
             stored = {key: file[key] for key in DATASET_FIELDS if key in file and isinstance(file[key], h5py.Dataset)}
             for key, dataset in stored.items():

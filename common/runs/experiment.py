@@ -79,9 +79,9 @@ def experiment_path(name: str | Path) -> Path:
     return packaged_or_path(name, PACKAGED_EXPERIMENTS, "experiment")
 
 
-def load_experiment(name: str | Path) -> Experiment:
+def load_experiment(source: str | Path) -> Experiment:
     """Read and check an experiment file; every error names the file and the key."""
-    path = experiment_path(name)
+    path = experiment_path(source)
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as error:

@@ -7,6 +7,7 @@ import io
 import math
 import pickle
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -294,7 +295,7 @@ def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, 
 def export_policy(run_dir: Path, actor: Actor) -> Path:
     """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see docs/usage.md)."""
     linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
-    arrays = {"max_action": np.array(actor.max_action, dtype=np.float32)}
+    arrays: dict[str, Any] = {"max_action": np.array(actor.max_action, dtype=np.float32)}
     if not actor.bounds.symmetric:  # per-dimension bounds: a = center + half_range * tanh(x)
         arrays["action_low"] = actor.bounds.low.cpu().numpy().copy()
         arrays["action_high"] = actor.bounds.high.cpu().numpy().copy()
@@ -306,7 +307,7 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
     return path
 
 
-def numpy_policy(path: Path):
+def numpy_policy(path: Path) -> Callable[[np.ndarray], np.ndarray]:
     """The loader docs/usage.md shows: ReLU MLP + tanh scaled to the bounds (``action_low``/``action_high`` when
     the file has them, else +-``max_action``), numpy only."""
     weights = np.load(path)

@@ -15,6 +15,7 @@ import os
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -40,6 +41,7 @@ from common.data.provenance import (
     simulator_versions,
 )
 from common.data.transitions import DATASET_FIELDS, DatasetError, TransitionDataset, check_action_bounds, validate
+from common.tasks.actors import action_bounds
 from common.tasks.mujoco.policies import (
     BEHAVIOURS_DIR,
     ENV_FAMILIES,
@@ -127,7 +129,8 @@ def level_action_noise(env_id: str, level: str, action_noise: float | None) -> f
     return TASK_ACTION_NOISE.get(env_id, {}).get(level, DEFAULT_ACTION_NOISE[level])
 
 
-def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress):
+def _collect(env_id: str, level: str, transitions: int, seed: int, num_envs: int, action_noise: float | None,
+             behaviours_dir: str | Path | None, progress: bool) -> list[Episode]:
     action_noise = level_action_noise(env_id, level, action_noise)
 
     policy = load_behaviour_policy(env_id, level, behaviours_dir, seed=seed)
@@ -135,9 +138,9 @@ def _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviour
     envs = gym.vector.SyncVectorEnv(
         [lambda: gym.make(env_id) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
     )
-    low, high = envs.single_action_space.low, envs.single_action_space.high
+    low, high = action_bounds(envs.single_action_space)
     observations, _ = envs.reset(seed=seed)
-    running = [
+    running: list[dict[str, list[Any]]] = [
         {"observations": [observations[i].copy()], "actions": [], "rewards": [], "terminations": [], "truncations": []}
         for i in range(num_envs)
     ]
@@ -218,7 +221,8 @@ def replay_episodes(env_id: str, seed: int = 0, behaviours_dir: str | Path | Non
     if [p.name for _, p in schedule] != list(manifest["snapshots"]):
         raise DatasetError(f"{path}: field 'snapshots' lists {manifest['snapshots']}, but "
                            f"{path.parent / 'medium-replay'} holds {[p.name for _, p in schedule]}")
-    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"], seed)
+    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"],
+                               seed)
     rows = replay_to_transitions(arrays)
     dataset = validate(rows, str(path))
     episodes = []
@@ -321,13 +325,15 @@ def build_dataset(
     return dataset_id
 
 
-def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrite, behaviours_dir) -> None:
+def _write_built(env_id: str, level: str, dataset_id: str, episodes: list[Episode], provenance: dict,
+                 root: str | Path | None, overwrite: bool, behaviours_dir: str | Path | None) -> None:
     try:
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
     noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
-    description = f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
+    description = (f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, "
+                   f"{provenance['num_envs']} vector envs{noise}")
     if level == "medium-replay":
         description = (f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
                        f"{medium_replay_manifest(env_id, behaviours_dir)[0]}")
@@ -338,7 +344,7 @@ def _write_built(env_id, level, dataset_id, episodes, provenance, root, overwrit
 def first_episodes(dataset: TransitionDataset, transitions: int) -> TransitionDataset:
     """The dataset's first whole episodes holding >= ``transitions`` steps: what a build of that size collects
     (collection is deterministic and in order), so a partition does not depend on how large a cache grew."""
-    for start, stop in episode_bounds(dataset):
+    for _, stop in episode_bounds(dataset):
         if stop >= transitions:
             return TransitionDataset(**{field: getattr(dataset, field)[:stop] for field in DATASET_FIELDS})
     return dataset
@@ -376,7 +382,7 @@ def client_levels(spec: str | Mapping[str, int]) -> list[str]:
 
 def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
     env = gym.make(env_id)
-    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    obs_dim, action_dim = int(np.prod(env.observation_space.shape or ())), int(np.prod(env.action_space.shape or ()))
     env.close()
     if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
         raise DatasetError(f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
@@ -386,7 +392,7 @@ def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
 
 def _client_sizes(counts: Mapping[str, int], sizes: int | Sequence[int]) -> list[int]:
     levels = client_levels(counts)
-    size_list = [int(sizes)] * len(levels) if np.isscalar(sizes) else [int(s) for s in sizes]
+    size_list = [int(sizes)] * len(levels) if isinstance(sizes, int | np.integer) else [int(s) for s in sizes]
     if len(size_list) != len(levels):
         raise DatasetError(f"sizes: {len(size_list)} sizes given for {len(levels)} clients")
     return size_list
@@ -401,7 +407,9 @@ def source_provenance(source: str | Path) -> dict:
     return {"source": str(source), "sha256": files_sha256(files)}
 
 
-def _built_level(env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress):
+def _built_level(env_id: str, level: str, needed: int, wanted: dict, root_path: Path, num_envs: int,
+                 action_noise: float | None, behaviours_dir: str | Path | None,
+                 progress: bool) -> tuple[TransitionDataset, dict]:
     """The level's cached Minari dataset, (re)built when missing, too small or stale; cut to what a build of
     ``needed`` transitions holds."""
     dataset_id = dataset_id_for(env_id, level)

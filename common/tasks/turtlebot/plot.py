@@ -4,17 +4,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from common.files import write_with  # noqa: E402
-from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy  # noqa: E402
-from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour  # noqa: E402
-from common.tasks.turtlebot.env import (  # noqa: E402
+from common.files import write_with
+from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy
+from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour
+from common.tasks.turtlebot.env import (
     GOAL_THRESHOLD,
     ROBOT_RADIUS,
     Scene,
@@ -90,7 +91,7 @@ def plot_trajectories(
         plt.close(figure)
 
 
-def line_style(label: str) -> dict[str, str]:
+def line_style(label: str) -> dict[str, Any]:
     """Behaviours dashed in their level's colour; learned policies solid in their algorithm's."""
     if label.startswith("behaviour: "):
         return {"color": LEVEL_COLOURS.get(label.removeprefix("behaviour: "), "grey"), "ls": "--"}
