@@ -14,8 +14,8 @@ from common.data.transitions import TransitionDataset, check_matches_model
 from common.runs.attacks import attacked_update
 from common.runs.config import from_json, local_steps, objective
 from common.runs.offline import check_client_dataset
-from common.tasks.offline import OFFLINE
 from common.seeds import client_seed
+from common.tasks.offline import OFFLINE
 from fedora_client.task import FitResult, FitTask
 
 

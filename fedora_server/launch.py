@@ -33,9 +33,9 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
 from common.data.partitions import client_dataset_path, client_name
-from common.runs.offline import client_files
 from common.files import write_json
 from common.runs.config import ExperimentConfig, run_config_defaults
+from common.runs.offline import client_files
 
 APP_NAME = "fedora-app"  # the Flower App `flwr run` submits; its components come from this installed package
 # The app's run-config keys and defaults, as pyproject's [tool.flwr.app.config] declares them.

@@ -12,7 +12,7 @@ import torch
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.runs.attacks import attacked_update, poisoned_vector
 from common.runs.config import ConfigError, load_config
-from tests.test_end_to_end import check_run_dir, run_fedora
+from tests.cli_runs import check_run_dir, run_fedora
 
 FEDERATED = np.linspace(-1, 1, 8).astype(np.float32)
 TRAINED = FEDERATED + np.arange(8, dtype=np.float32) / 10

@@ -30,7 +30,7 @@ from common.algorithm.packing import parameter_count
 from common.algorithm.report import METRIC_FIELDS, is_usable_name, wire_key
 from common.runs.server import FederatedServer
 from fedora_server.strategy import FedoraStrategy
-from tests.test_strategy import SPEC, NamedProxy, make_strategy, reply
+from tests.strategy_rounds import SPEC, NamedProxy, make_strategy, reply
 
 LENGTHS = (parameter_count(SPEC.actor()), parameter_count(SPEC.critic()))
 VECTORS = initial_vectors(SPEC, 1)

@@ -12,23 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.cli_runs import REPO, TINY, run_fedora
-
-
-def check_run_dir(run_dir: Path, rounds: int) -> dict:
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["rounds"] == rounds
-    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
-    assert [int(r["round"]) for r in rows] == list(range(1, rounds + 1))
-    assert all(int(r["clients_used"]) == 2 for r in rows)
-    for name in ("policy_value", "federated_policy_value", "actor_weight", "local_decay", "critic_loss"):
-        assert rows[-1][f"{name}/client-000"] != "" and rows[-1][f"{name}/client-001"] != ""
-    weights = float(rows[-1]["actor_weight/client-000"]) + float(rows[-1]["actor_weight/client-001"])
-    assert weights == pytest.approx(1.0)
-    for name in ("config.yaml", "server_return.png", "client_weights.png", "policy.npz", "checkpoints/latest.pt"):
-        assert (run_dir / name).is_file(), name
-    assert list((run_dir / "tensorboard").glob("events.out.tfevents.*"))
-    return summary
+from tests.cli_runs import REPO, TINY, check_run_dir, run_fedora
 
 
 def no_flower_process_left(run_dir: Path, grace_s: float = 10.0) -> None:

@@ -13,12 +13,12 @@ import pytest
 import torch
 import yaml
 
-import offline_data as data
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
 from fedora_server.cli import main
+from tests import offline_data as data
 
 REPO = Path(__file__).resolve().parents[1]
 LOW, HIGH = tuple(data.LOW.tolist()), tuple(data.HIGH.tolist())

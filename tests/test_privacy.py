@@ -25,6 +25,7 @@ from flwr.supercore.privacy_accounting import (
 )
 from flwr.supercore.privacy_accounting.rdp_accountant import RdpAccountant
 
+from common.algorithm.learner import initial_vectors
 from common.algorithm.privacy import (
     clip_update,
     count_noise_std,
@@ -34,12 +35,11 @@ from common.algorithm.privacy import (
     private_average,
     update_noise_multiplier,
 )
-from common.algorithm.learner import initial_vectors
 from common.runs.config import ConfigError, load_config
 from common.runs.engine import run_batched_federations
 from common.tasks import get_task
-from tests.test_end_to_end import check_run_dir, run_fedora
-from tests.test_together import metrics, start, tiny_config
+from tests.batched_runs import metrics, start, tiny_config
+from tests.cli_runs import check_run_dir, run_fedora
 
 REFERENCE = [np.linspace(-1, 1, 6).astype(np.float32), np.linspace(0, 2, 4).astype(np.float32)]
 

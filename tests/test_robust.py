@@ -4,7 +4,6 @@ the bounds each rule promises for any weights, and every attack against every de
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

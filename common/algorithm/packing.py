@@ -11,8 +11,8 @@ import hashlib
 import io
 
 import numpy as np
-from numpy.lib.format import read_array_header_1_0, read_array_header_2_0, read_magic
 import torch
+from numpy.lib.format import read_array_header_1_0, read_array_header_2_0, read_magic
 from torch import nn
 
 from common.algorithm.report import shown

@@ -16,7 +16,6 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-
 # A client's name becomes a metrics.csv column, a checkpoint key, a log word and (on its host) a file name.
 CLIENT_NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")
 CLIENT_NAME_RULE = "1 to 64 of A-Z a-z 0-9 . _ -, not starting with 'node-'"

@@ -18,8 +18,13 @@ from typing import Any
 import numpy as np
 
 from common.algorithm.aggregation import weighted_average
-from common.algorithm.privacy import count_noise_std, epsilon, next_clipping_norm, private_average, \
-    update_noise_multiplier
+from common.algorithm.privacy import (
+    count_noise_std,
+    epsilon,
+    next_clipping_norm,
+    private_average,
+    update_noise_multiplier,
+)
 from common.algorithm.report import ClientReport
 from common.algorithm.robust import robust_average
 from common.files import write_json

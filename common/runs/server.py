@@ -29,6 +29,7 @@ from common.runs.config import ConfigError, ExperimentConfig
 from common.runs.datasets import reference_returns
 from common.runs.defences import Aggregation, privacy_summary
 from common.runs.evaluation import as_policy, evaluate_actor
+from common.runs.offline import is_offline, run_task
 from common.runs.recorder import (
     NOT_EVALUATED,
     AggregatedRound,
@@ -38,7 +39,6 @@ from common.runs.recorder import (
     read_metric_rows,
     save_checkpoint,
 )
-from common.runs.offline import is_offline, run_task
 from common.runs.rundir import (
     RUN_RECORD,
     client_levels_by_name,

@@ -27,6 +27,7 @@ from common.runs.datasets import (
     reference_returns,
 )
 from common.runs.engine import run_batched_federation
+from common.runs.offline import complete_spaces, run_task, server_view
 from common.runs.rundir import (
     check_fits_memory,
     check_started_with,
@@ -36,7 +37,6 @@ from common.runs.rundir import (
     remove_failed_start,
 )
 from common.runs.server import resume_point
-from common.runs.offline import complete_spaces, run_task, server_view
 from common.tasks import TaskError
 from fedora_server.console import RunConsole, dataset_progress
 from fedora_server.launch import run_federation
