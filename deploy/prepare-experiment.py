@@ -22,9 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("config", nargs="?", help="experiment YAML (default: the embedded default)")
     parser.add_argument("--out", type=Path, required=True, help="directory for config.yaml (and data/ by default)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config field (repeatable); data_dir defaults to OUT/data, "
-                             "output_dir to OUT/runs")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field (repeatable); data_dir defaults to OUT/data, output_dir to OUT/runs",
+    )
     args = parser.parse_args(argv)
 
     from common.data.partitions import client_dataset_path, client_name

@@ -4,7 +4,8 @@ The client learns the experiment (the algorithm and its hyper-parameters) from t
 config, and everything about its own host from its SuperNode's ``node_config``, or else from its
 environment; never from the server:
 
-* ``dataset-path``: its dataset: an ``.npz`` file, a D4RL-style ``.hdf5`` file or a Minari dataset directory; or ``partition-id`` (simulation) with ``partition-dir`` /
+* ``dataset-path``: its dataset: an ``.npz`` file, a D4RL-style ``.hdf5`` file or a Minari dataset directory;
+  or ``partition-id`` (simulation) with ``partition-dir`` /
   ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host (task offline:
   the partition-id'th ``[name, path]`` of ``$FEDORA_CLIENT_DATASETS``);
 * ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run);
@@ -71,8 +72,11 @@ class FedoraClient(NumPyClient):
     def __init__(self, context: Context) -> None:
         self.context = context
         self.node_config = dict(context.node_config)
-        self.name = str(self.node_config.get("client-name") or self.own_dataset()[0]
-                        or client_name(int(self.node_config.get("partition-id", 0))))
+        self.name = str(
+            self.node_config.get("client-name")
+            or self.own_dataset()[0]
+            or client_name(int(self.node_config.get("partition-id", 0)))
+        )
         if not is_usable_name(self.name):  # the server would record this node as node-<id>
             raise ValueError(f"node config: client-name {shown(self.name)} is not usable (expected {CLIENT_NAME_RULE})")
 
@@ -85,12 +89,24 @@ class FedoraClient(NumPyClient):
         run_key = str(config.get("run-key", ""))
         if RUN_KEY.fullmatch(run_key) is None:
             raise ValueError(f"{self.name}: the server's fit config has no valid 'run-key' ({run_key!r})")
-        task = FitTask(self.name, parameters, dict(config), str(self.dataset_path()), self.saved_state(run_key),
-                       int(self.host_setting("torch-threads", "1")), self.host_setting("device", "cpu"))
+        task = FitTask(
+            self.name,
+            parameters,
+            dict(config),
+            str(self.dataset_path()),
+            self.saved_state(run_key),
+            int(self.host_setting("torch-threads", "1")),
+            self.host_setting("device", "cpu"),
+        )
         result, where = self.run(task)
         self.save_state(result.state, run_key)
-        log(INFO, "%s%s: %s", self.name, where, ", ".join(f"{step} {seconds:.2f} s"
-                                                         for step, seconds in timings + result.timings))
+        log(
+            INFO,
+            "%s%s: %s",
+            self.name,
+            where,
+            ", ".join(f"{step} {seconds:.2f} s" for step, seconds in timings + result.timings),
+        )
         return result.wire
 
     def run(self, task: FitTask) -> tuple[FitResult, str]:
@@ -128,8 +144,10 @@ class FedoraClient(NumPyClient):
             return Path(self.own_dataset()[1])
         directory = self.host_setting("partition-dir", "")
         if not directory or "partition-id" not in self.node_config:
-            raise ValueError(f"{self.name}: the node config names no dataset-path, nor a partition-id with a "
-                             "partition-dir (or $FEDORA_PARTITION_DIR)")
+            raise ValueError(
+                f"{self.name}: the node config names no dataset-path, nor a partition-id with a "
+                "partition-dir (or $FEDORA_PARTITION_DIR)"
+            )
         return client_dataset_path(Path(directory).expanduser(), int(self.node_config["partition-id"]))
 
     def saved_state(self, run_key: str) -> bytes | None:

@@ -106,14 +106,32 @@ def start_worker(socket: Path, key_file: Path, supernode_pid: int, log_file: Pat
         descriptor = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(descriptor, "wb") as stream:
             stream.write(secrets.token_bytes(32))
-    environment = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(CODE_DIR)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    environment = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(
+            [str(CODE_DIR)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+        ),
+    )
     socket.unlink(missing_ok=True)  # under the lock, with no worker answering: whatever is there is stale
     with open(log_file, "ab") as output:
-        return subprocess.Popen([sys.executable, "-m", "fedora_client.worker", "--socket", str(socket),
-                                 "--key-file", str(key_file), "--watch-pid", str(supernode_pid)],
-                                stdin=subprocess.DEVNULL, stdout=output, stderr=output, env=environment,
-                                start_new_session=True)  # outlives this process; ends with the SuperNode's
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fedora_client.worker",
+                "--socket",
+                str(socket),
+                "--key-file",
+                str(key_file),
+                "--watch-pid",
+                str(supernode_pid),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=output,
+            stderr=output,
+            env=environment,
+            start_new_session=True,
+        )  # outlives this process; ends with the SuperNode's
 
 
 def wait_for(socket: Path, key_file: Path, worker: subprocess.Popen) -> tuple[Connection, int] | None:

@@ -44,10 +44,19 @@ def run_fit(task: FitTask) -> FitResult:
         check_client_dataset(dataset, task.dataset_path, spec.obs_dim, *spec.bounds)
     expected = (spec.actor_fingerprint(), spec.critic_fingerprint())
     if (task.config["actor-fingerprint"], task.config["critic-fingerprint"]) != expected:
-        raise ValueError(f"{task.name}: server model layout {task.config['actor-fingerprint']}, "
-                         f"{task.config['critic-fingerprint']} does not match this client's {expected}")
-    learner = LocalLearner(spec, objective(experiment), dataset, experiment.actor_lr, experiment.critic_lr,
-                           training_device(task.device), client_seed(experiment.seed, task.name))
+        raise ValueError(
+            f"{task.name}: server model layout {task.config['actor-fingerprint']}, "
+            f"{task.config['critic-fingerprint']} does not match this client's {expected}"
+        )
+    learner = LocalLearner(
+        spec,
+        objective(experiment),
+        dataset,
+        experiment.actor_lr,
+        experiment.critic_lr,
+        training_device(task.device),
+        client_seed(experiment.seed, task.name),
+    )
     clock.mark("learner built")
     if task.saved_state is not None:
         learner.load_state_bytes(task.saved_state)
@@ -57,8 +66,9 @@ def run_fit(task: FitTask) -> FitResult:
     update = learner.run_round(task.parameters[0], federated_critic, steps)
     clock.mark(f"round of {steps} local steps")
     # an experiment's simulated attacker poisons its reply here, where the reply is made
-    update = attacked_update(experiment, task.name, int(task.config.get("server-round", 0)), update,
-                             task.parameters[0], task.parameters[1])
+    update = attacked_update(
+        experiment, task.name, int(task.config.get("server-round", 0)), update, task.parameters[0], task.parameters[1]
+    )
     state = learner.state_bytes()
     clock.mark("state serialized")
     report = ClientReport(task.name, len(dataset), update, *expected)

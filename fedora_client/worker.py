@@ -37,8 +37,9 @@ def main(argv: list[str] | None = None) -> None:
     listener = Listener(str(args.socket), family="AF_UNIX", authkey=args.key_file.read_bytes())
     signal.signal(signal.SIGTERM, lambda *_: leave(args.socket, args.key_file, "terminated"))
     activity = {"busy": False, "last": time.monotonic()}
-    threading.Thread(target=watch, args=(args.socket, args.key_file, args.watch_pid, args.idle_s, activity),
-                     daemon=True).start()
+    threading.Thread(
+        target=watch, args=(args.socket, args.key_file, args.watch_pid, args.idle_s, activity), daemon=True
+    ).start()
     logging.info("serving %s for process %d", args.socket, args.watch_pid)
     while True:
         try:

@@ -63,8 +63,16 @@ def server_fn(context: Context) -> ServerAppComponents:
         log(INFO, "resuming %s after round %d of %d", run_dir, server.completed_rounds, config.rounds)
     if server.remaining_rounds == 0 and not (run_dir / "summary.json").is_file():
         log(INFO, "%s", server.finish(server.completed_rounds))  # the last round was checkpointed, not summarised
-    log(INFO, "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds", run_dir, config.task,
-        config.algorithm, config.num_clients, config.clients_per_round, config.rounds)
+    log(
+        INFO,
+        "FEDORA run %s: task %s, algorithm %s, %d clients, %d per round, %d rounds",
+        run_dir,
+        config.task,
+        config.algorithm,
+        config.num_clients,
+        config.clients_per_round,
+        config.rounds,
+    )
     flower_server = Server(client_manager=SimpleClientManager(), strategy=FedoraStrategy(server))
     # Flower's legacy server waits for each reply in a thread pool whose default size is the host's CPU count
     # + 4: on a 2-core server only 6 of a round's clients would have a message in flight, the rest a round later

@@ -28,16 +28,29 @@ NOISE = ("DEPRECATED", "default simulated SuperNodes changed")
 class RunConsole:
     """Receives every line a run produces and keeps the ones a reader needs."""
 
-    def __init__(self, rounds: int, log_file: Path | None = None, verbose: bool = False,
-                 stream: IO[str] | None = None, prefix: str = "") -> None:
+    def __init__(
+        self,
+        rounds: int,
+        log_file: Path | None = None,
+        verbose: bool = False,
+        stream: IO[str] | None = None,
+        prefix: str = "",
+    ) -> None:
         self.stream = stream or sys.stdout
         self.verbose = verbose
         self.prefix = prefix  # which run of an experiment's grid the lines are about
         if log_file is not None:
             log_file.parent.mkdir(parents=True, exist_ok=True)
         self.log = log_file.open("a") if log_file is not None else None
-        self.bar = tqdm(total=rounds, unit="round", desc="rounds", file=self.stream, dynamic_ncols=True,
-                        leave=False, disable=verbose or not self.stream.isatty())
+        self.bar = tqdm(
+            total=rounds,
+            unit="round",
+            desc="rounds",
+            file=self.stream,
+            dynamic_ncols=True,
+            leave=False,
+            disable=verbose or not self.stream.isatty(),
+        )
 
     def line(self, raw: str) -> None:
         """One line of Flower's stream, or one of the server's own progress lines."""
@@ -49,7 +62,7 @@ class RunConsole:
             return
         clean = ANSI.sub("", raw).strip()
         level = LEVEL.match(clean)
-        text = clean[level.end():].strip() if level else clean
+        text = clean[level.end() :].strip() if level else clean
         round_line = ROUND_LINE.match(text)
         if round_line:
             self.bar.n = int(round_line.group(1))

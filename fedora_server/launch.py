@@ -91,11 +91,18 @@ class ProcessGroup:
     env_marker: str | None = None
     reaper: subprocess.Popen | None = None
 
-    def start(self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False) -> subprocess.Popen:
+    def start(
+        self, name: str, command: list[str], env: dict[str, str], stream_output: bool = False
+    ) -> subprocess.Popen:
         log_file = None if stream_output else open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed once Popen holds it)
-        process = subprocess.Popen(command, env=env, cwd=self.log_dir, stdin=subprocess.DEVNULL,
-                                   stdout=subprocess.PIPE if stream_output else log_file,
-                                   stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            command,
+            env=env,
+            cwd=self.log_dir,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if stream_output else log_file,
+            stderr=subprocess.STDOUT,
+        )
         if log_file is not None:
             log_file.close()
         self.processes.append(process)
@@ -138,8 +145,12 @@ class ProcessGroup:
     def start_reaper(self) -> subprocess.Popen:
         """The watchdog that stops this launch's processes should this process die without cleaning up."""
         assert self.env_marker is not None
-        reaper = subprocess.Popen([sys.executable, "-m", "fedora_server.reaper", str(os.getpid()), self.env_marker],
-                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True)
+        reaper = subprocess.Popen(
+            [sys.executable, "-m", "fedora_server.reaper", str(os.getpid()), self.env_marker],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         self.reaper = reaper
         return reaper
 
@@ -156,7 +167,9 @@ class ProcessGroup:
                 fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
                 if "VmHWM" in fields:
                     program = " ".join(part.decode(errors="replace") for part in command[:3] if part)
-                    peaks.append({"pid": pid, "program": program, "peak_rss_mb": int(fields["VmHWM"].split()[0]) / 1024})
+                    peaks.append(
+                        {"pid": pid, "program": program, "peak_rss_mb": int(fields["VmHWM"].split()[0]) / 1024}
+                    )
         write_json(self.log_dir / "memory.json", peaks)
 
 
@@ -200,8 +213,13 @@ def is_alive(pid: int) -> bool:
 def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str, str]:
     """The environment of a launch's processes; ``host`` adds the clients' host settings (FEDORA_*)."""
     # RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO=0: the behaviour Ray's FutureWarning announces, so it does not warn
-    env = dict(os.environ, FLWR_HOME=str(flwr_home), PYTHONUNBUFFERED="1", RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO="0",
-               **(host or {}))
+    env = dict(
+        os.environ,
+        FLWR_HOME=str(flwr_home),
+        PYTHONUNBUFFERED="1",
+        RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO="0",
+        **(host or {}),
+    )
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
     return env
 
@@ -209,11 +227,15 @@ def flower_env(flwr_home: Path, host: dict[str, str] | None = None) -> dict[str,
 def host_settings(config: ExperimentConfig, partition: Path) -> dict[str, str]:
     """What this host tells the ClientApps it runs: the device, threads and data the launcher's config names
     (a ClientApp takes them from its node config or environment, never from the server's config)."""
-    settings = {"FEDORA_DEVICE": config.device, "FEDORA_TORCH_THREADS": str(config.torch_threads),
-                "FEDORA_PARTITION_DIR": str(partition)}
+    settings = {
+        "FEDORA_DEVICE": config.device,
+        "FEDORA_TORCH_THREADS": str(config.torch_threads),
+        "FEDORA_PARTITION_DIR": str(partition),
+    }
     if config.client_datasets:  # task offline: simulated client k reads the k-th file, under its own name
-        settings["FEDORA_CLIENT_DATASETS"] = json.dumps([[name, str(path.resolve())]
-                                                         for name, path in client_files(config).items()])
+        settings["FEDORA_CLIENT_DATASETS"] = json.dumps(
+            [[name, str(path.resolve())] for name, path in client_files(config).items()]
+        )
     return settings
 
 
@@ -225,22 +247,39 @@ def make_loopback_certificates(directory: Path) -> Path:
     now = datetime.datetime.now(datetime.UTC)
     ca_key, server_key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fedora run CA")])
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now)
-          .not_valid_after(now + datetime.timedelta(days=7))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True).sign(ca_key, hashes.SHA256()))
-    server = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")]))
-              .issuer_name(ca_name).public_key(server_key.public_key()).serial_number(x509.random_serial_number())
-              .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=7))
-              .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
-                                                          x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
-                             critical=False)
-              .sign(ca_key, hashes.SHA256()))
-    key_bytes = server_key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                         serialization.NoEncryption())
-    for name, payload in (("ca.crt", ca.public_bytes(serialization.Encoding.PEM)),
-                          ("superlink.crt", server.public_bytes(serialization.Encoding.PEM)),
-                          ("superlink.key", key_bytes)):
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now)
+        .not_valid_after(now + datetime.timedelta(days=7))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
+    server = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")]))
+        .issuer_name(ca_name)
+        .public_key(server_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now)
+        .not_valid_after(now + datetime.timedelta(days=7))
+        .add_extension(
+            x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+            critical=False,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
+    key_bytes = server_key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+    for name, payload in (
+        ("ca.crt", ca.public_bytes(serialization.Encoding.PEM)),
+        ("superlink.crt", server.public_bytes(serialization.Encoding.PEM)),
+        ("superlink.key", key_bytes),
+    ):
         path = directory / name
         path.touch(mode=0o600)
         path.write_bytes(payload)
@@ -249,8 +288,14 @@ def make_loopback_certificates(directory: Path) -> Path:
 
 def write_connection(federation: Federation) -> None:
     """The SuperLink connection `flwr run` uses (Flower keeps connections in $FLWR_HOME/config.toml)."""
-    lines = ['[superlink]', 'default = "fedora"', '', '[superlink.fedora]',
-             f'address = "127.0.0.1:{federation.port}"', f'root-certificates = "{federation.tls / "ca.crt"}"']
+    lines = [
+        "[superlink]",
+        'default = "fedora"',
+        "",
+        "[superlink.fedora]",
+        f'address = "127.0.0.1:{federation.port}"',
+        f'root-certificates = "{federation.tls / "ca.crt"}"',
+    ]
     federation.flwr_home.mkdir(parents=True, exist_ok=True)
     (federation.flwr_home / "config.toml").write_text("\n".join(lines) + "\n")
 
@@ -266,14 +311,30 @@ class Federation:
 
 
 @contextmanager
-def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool, extra_args: list[str] | None = None,
-              host: dict[str, str] | None = None) -> Iterator[tuple[Federation, subprocess.Popen]]:
+def superlink(
+    group: ProcessGroup,
+    flwr_home: Path,
+    simulation: bool,
+    extra_args: list[str] | None = None,
+    host: dict[str, str] | None = None,
+) -> Iterator[tuple[Federation, subprocess.Popen]]:
     port = free_port()
     tls = make_loopback_certificates(flwr_home / "tls")
-    command = [str(BIN / "flower-superlink"), "--ssl-ca-certfile", str(tls / "ca.crt"),
-               "--ssl-certfile", str(tls / "superlink.crt"), "--ssl-keyfile", str(tls / "superlink.key"),
-               "--disable-runtime-dependency-installation", "--host", "127.0.0.1", "--port", str(port),
-               *(extra_args or [])]
+    command = [
+        str(BIN / "flower-superlink"),
+        "--ssl-ca-certfile",
+        str(tls / "ca.crt"),
+        "--ssl-certfile",
+        str(tls / "superlink.crt"),
+        "--ssl-keyfile",
+        str(tls / "superlink.key"),
+        "--disable-runtime-dependency-installation",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        *(extra_args or []),
+    ]
     if simulation:
         command.append("--simulation")
     env = flower_env(flwr_home, host)
@@ -283,9 +344,19 @@ def superlink(group: ProcessGroup, flwr_home: Path, simulation: bool, extra_args
 
 
 def start_supernode(group: ProcessGroup, federation: Federation, index: int, node_config: str) -> subprocess.Popen:
-    command = [str(BIN / "flower-supernode"), "--root-certificates", str(federation.tls / "ca.crt"),
-               "--superlink", f"127.0.0.1:{federation.port}",
-               "--host", "127.0.0.1", "--port", str(free_port()), "--node-config", node_config]
+    command = [
+        str(BIN / "flower-supernode"),
+        "--root-certificates",
+        str(federation.tls / "ca.crt"),
+        "--superlink",
+        f"127.0.0.1:{federation.port}",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(free_port()),
+        "--node-config",
+        node_config,
+    ]
     return group.start(f"supernode-{index:03d}", command, federation.env)
 
 
@@ -346,8 +417,11 @@ def toml_value(value: bool | int | float | str) -> str:
 
 def simulation_config(num_supernodes: int, cpus_per_client: int) -> list[str]:
     """`flwr run --federation-config` of a simulation: its SuperNodes and each ClientApp's resources."""
-    return [f"num-supernodes={num_supernodes}", f"client-resources-num-cpus={cpus_per_client}",
-            "client-resources-num-gpus=0.0"]
+    return [
+        f"num-supernodes={num_supernodes}",
+        f"client-resources-num-cpus={cpus_per_client}",
+        "client-resources-num-gpus=0.0",
+    ]
 
 
 def flwr_run_command(app: Path, run_config: dict[str, str], federation_config: list[str] | None = None) -> list[str]:
@@ -356,8 +430,9 @@ def flwr_run_command(app: Path, run_config: dict[str, str], federation_config: l
     return command + (["--federation-config", " ".join(federation_config)] if federation_config else [])
 
 
-def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float,
-                      console: Callable[[str], None] = print) -> int:
+def stream_until_done(
+    process: subprocess.Popen, run_dir: Path, timeout_s: float, console: Callable[[str], None] = print
+) -> int:
     """Hand each line of Flower's streamed logs to ``console``; return when the run's summary exists or
     ``flwr run`` exits."""
     assert process.stdout is not None
@@ -382,8 +457,15 @@ def stream_until_done(process: subprocess.Popen, run_dir: Path, timeout_s: float
     raise TimeoutError(f"the federation did not finish within {timeout_s:.0f} s")
 
 
-def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, partition: Path, processes: bool,
-                   timeout_s: float, console: Callable[[str], None] = print) -> int:
+def run_federation(
+    config: ExperimentConfig,
+    run_dir: Path,
+    config_file: Path,
+    partition: Path,
+    processes: bool,
+    timeout_s: float,
+    console: Callable[[str], None] = print,
+) -> int:
     """Run ``config`` as a Flower federation; returns flwr run's exit status. Always stops what it started."""
     flwr_home = run_dir / ".flwr"
     log_dir = run_dir / "logs"
@@ -391,22 +473,29 @@ def run_federation(config: ExperimentConfig, run_dir: Path, config_file: Path, p
     group = ProcessGroup(log_dir, env_marker=f"FLWR_HOME={flwr_home}")
     group.start_reaper()
     try:
-        with superlink(group, flwr_home, simulation=not processes, host=host_settings(config, partition)) as \
-                (federation, _):
+        with superlink(group, flwr_home, simulation=not processes, host=host_settings(config, partition)) as (
+            federation,
+            _,
+        ):
             if processes:
                 write_connection(federation)
                 federation_config = None
                 for index in range(config.num_clients):
-                    start_supernode(group, federation, index,
-                                    node_config_for(config, partition, index, run_dir / "client-state"))
+                    start_supernode(
+                        group, federation, index, node_config_for(config, partition, index, run_dir / "client-state")
+                    )
             else:
                 write_connection(federation)
-                federation_config = simulation_config(config.num_clients,
-                                                      max(1, (os.cpu_count() or 1) // config.parallel_clients))
+                federation_config = simulation_config(
+                    config.num_clients, max(1, (os.cpu_count() or 1) // config.parallel_clients)
+                )
             app = write_flower_app(flwr_home)
-            runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
-                                                                    "run-dir": str(run_dir)}, federation_config),
-                                 federation.env, stream_output=True)
+            runner = group.start(
+                "flwr-run",
+                flwr_run_command(app, {"config-file": str(config_file), "run-dir": str(run_dir)}, federation_config),
+                federation.env,
+                stream_output=True,
+            )
             return stream_until_done(runner, run_dir, timeout_s, console)
     finally:
         group.stop_all()

@@ -39,8 +39,14 @@ class ClientNames:
         if cid in self.names:
             return self.names[cid]
         if claimed and not is_usable_name(claimed):
-            log(WARNING, "node %s claims the client name %s (expected %s): recorded as node-%s", cid,
-                shown(claimed), CLIENT_NAME_RULE, cid)
+            log(
+                WARNING,
+                "node %s claims the client name %s (expected %s): recorded as node-%s",
+                cid,
+                shown(claimed),
+                CLIENT_NAME_RULE,
+                cid,
+            )
             claimed = ""
         if claimed and self.owners.get(claimed) not in (None, cid) and self.owners[claimed] not in connected:
             self.names.pop(self.owners.pop(claimed), None)
@@ -50,6 +56,12 @@ class ClientNames:
         else:
             self.names[cid] = f"node-{cid}"
             if claimed:
-                log(WARNING, "node %s claims the client name %s of node %s: recorded as %s", cid, claimed, owner,
-                    self.names[cid])
+                log(
+                    WARNING,
+                    "node %s claims the client name %s of node %s: recorded as %s",
+                    cid,
+                    claimed,
+                    owner,
+                    self.names[cid],
+                )
         return self.names[cid]

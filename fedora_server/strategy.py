@@ -64,8 +64,9 @@ class FedoraStrategy(Strategy):
     def initialize_parameters(self, client_manager: ClientManager) -> Parameters | None:
         return ndarrays_to_parameters([self.server.actor_vector, self.server.critic_vector])
 
-    def configure_fit(self, server_round: int, parameters: Parameters,
-                      client_manager: ClientManager) -> list[tuple[ClientProxy, FitIns]]:
+    def configure_fit(
+        self, server_round: int, parameters: Parameters, client_manager: ClientManager
+    ) -> list[tuple[ClientProxy, FitIns]]:
         self.round_started = time.monotonic()
         if server_round == 1:
             client_manager.wait_for(self.config.num_clients, timeout=FIRST_ROUND_WAIT_S)
@@ -75,8 +76,13 @@ class FedoraStrategy(Strategy):
             available = client_manager.num_available()
         wanted = min(self.config.clients_per_round, available)
         if wanted < self.config.clients_per_round:
-            log(WARNING, "round %d: only %d of %d clients available", self.absolute_round(server_round), available,
-                self.config.clients_per_round)
+            log(
+                WARNING,
+                "round %d: only %d of %d clients available",
+                self.absolute_round(server_round),
+                available,
+                self.config.clients_per_round,
+            )
         self.connected = set(client_manager.all())
         clients = self.sample(client_manager, wanted, self.absolute_round(server_round))
         fit_ins = FitIns(parameters, {**self.fit_config, "server-round": self.absolute_round(server_round)})
@@ -95,10 +101,12 @@ class FedoraStrategy(Strategy):
 
     def learn_names(self, proxies: list[ClientProxy], round_number: int) -> None:
         """Ask new nodes their client name."""
+
         def ask(proxy: ClientProxy) -> tuple[ClientProxy, object]:
             try:
-                reply = proxy.get_properties(GetPropertiesIns({}), timeout=self.config.round_timeout_s,
-                                             group_id=round_number)
+                reply = proxy.get_properties(
+                    GetPropertiesIns({}), timeout=self.config.round_timeout_s, group_id=round_number
+                )
             except Exception as error:  # a node that cannot answer is ordered by its id instead
                 return proxy, error
             return proxy, reply.properties.get("client-name")
@@ -108,8 +116,9 @@ class FedoraStrategy(Strategy):
                 if isinstance(name, str) and name:
                     self.client_names.record(proxy.cid, name, self.connected)
 
-    def aggregate_fit(self, server_round: int, results: list[tuple[ClientProxy, FitRes]],
-                      failures: list) -> tuple[Parameters | None, dict[str, Scalar]]:
+    def aggregate_fit(
+        self, server_round: int, results: list[tuple[ClientProxy, FitRes]], failures: list
+    ) -> tuple[Parameters | None, dict[str, Scalar]]:
         reports, unreadable = [], []
         lengths = (self.server.actor_length, self.server.critic_length)
         for proxy, fit_res in results:
@@ -124,10 +133,17 @@ class FedoraStrategy(Strategy):
         round_number = self.absolute_round(server_round)
         if failures or lost:
             errors = "; ".join(one_line(str(f)) for f in failures if not isinstance(f, tuple))  # may quote a client
-            log(WARNING, "round %d: %d client(s) failed or timed out: %s (%s)", round_number, len(lost),
-                ", ".join(lost), errors)
-        line = self.server.complete_round(round_number, reports, lost + unreadable,
-                                          time.monotonic() - self.round_started)
+            log(
+                WARNING,
+                "round %d: %d client(s) failed or timed out: %s (%s)",
+                round_number,
+                len(lost),
+                ", ".join(lost),
+                errors,
+            )
+        line = self.server.complete_round(
+            round_number, reports, lost + unreadable, time.monotonic() - self.round_started
+        )
         for part in line.splitlines():
             log(INFO, "%s", part)
         parameters = ndarrays_to_parameters([self.server.actor_vector, self.server.critic_vector])
@@ -151,8 +167,9 @@ def to_client_report(name: str, cid: str, fit_res: FitRes, lengths: tuple[int, i
         tensors = fit_res.parameters.tensors
         if len(tensors) != 2:
             raise ReportError(f"parameters: expected 2 vectors (actor, critic), got {len(tensors)}")
-        vectors = [read_vector(label, blob, length) for label, blob, length in zip(("actor", "critic"), tensors,
-                                                                                    lengths)]
+        vectors = [
+            read_vector(label, blob, length) for label, blob, length in zip(("actor", "critic"), tensors, lengths)
+        ]
         return ClientReport.from_wire(vectors, fit_res.num_examples, fit_res.metrics)
     except Exception as error:
         log(WARNING, "dropping the reply of %s (node %s), unreadable: %s", name, cid, one_line(str(error)))

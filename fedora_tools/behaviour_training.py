@@ -108,8 +108,10 @@ def library_versions() -> dict[str, str]:
 def run_dirs(env_id: str, seed: int, committed_root: Path | None = None, local_root: Path | None = None):
     """(committed dir, local dir) of a run. Seed 0 is ``behaviour-training/<env>``, others ``<env>__seed<N>``."""
     name = env_id if seed == 0 else f"{env_id}__seed{seed}"
-    return (Path(committed_root or COMMITTED_RUNS_DIR) / name,
-            Path(local_root or BEHAVIOUR_RUNS_DIR) / f"{env_id}__tqc__{seed}")
+    return (
+        Path(committed_root or COMMITTED_RUNS_DIR) / name,
+        Path(local_root or BEHAVIOUR_RUNS_DIR) / f"{env_id}__tqc__{seed}",
+    )
 
 
 def evaluate_policy(
@@ -297,9 +299,7 @@ def _resume_config(state: dict, config: BehaviourTrainingConfig, run_dir: Path) 
     )
 
 
-def train_behaviour(
-    config: BehaviourTrainingConfig, run_dir: Path, local_dir: Path, progress: bool = True
-) -> Path:
+def train_behaviour(config: BehaviourTrainingConfig, run_dir: Path, local_dir: Path, progress: bool = True) -> Path:
     """Train (or resume) TQC on ``config.env_id``; committed state in ``run_dir``, the replay buffer in
     ``local_dir``. Safe to kill at any time: the next call resumes from the last checkpoint."""
     if config.env_id not in SUPPORTED_ENVS:
@@ -332,7 +332,10 @@ def train_behaviour(
         how = "local buffer"
         if arrays is None:
             arrays = rollout_snapshots(
-                config.env_id, snapshot_schedule(run_dir / "actors", step), step, config.learning_starts,
+                config.env_id,
+                snapshot_schedule(run_dir / "actors", step),
+                step,
+                config.learning_starts,
                 seed=config.seed + step,
             )
             how = "buffer refilled by rolling out the committed snapshots"
@@ -400,8 +403,12 @@ class _Bookkeeping:
             def _on_training_start(self) -> None:
                 if progress:
                     self.bar = tqdm(
-                        total=config.total_steps, initial=int(model.num_timesteps), unit="step",
-                        desc=config.env_id, mininterval=60, file=sys.stderr,
+                        total=config.total_steps,
+                        initial=int(model.num_timesteps),
+                        unit="step",
+                        desc=config.env_id,
+                        mininterval=60,
+                        file=sys.stderr,
                     )
 
             def _on_step(self) -> bool:
@@ -485,8 +492,9 @@ def select_medium(run_dir: Path, env_id: str, target: float, episodes: int, befo
     snapshots = _snapshots(run_dir)
     evaluations = [e for e in read_evaluations(run_dir) if e["step"] < before_step]
     ascent = max((e["step"] for e in evaluations if e["return_mean"] < MEDIUM_DIP * target), default=-1)
-    pool = ([e for e in evaluations if e["step"] > ascent and e["step"] in snapshots]
-            or [e for e in evaluations if e["step"] in snapshots])
+    pool = [e for e in evaluations if e["step"] > ascent and e["step"] in snapshots] or [
+        e for e in evaluations if e["step"] in snapshots
+    ]
     nearest = sorted(pool, key=lambda e: distance(e["return_mean"]))[:MEDIUM_CANDIDATES]
     measured = [(e["step"], _measure(snapshots[e["step"]], env_id, episodes)) for e in nearest]
     return min(measured, key=lambda m: distance(m[1].mean()))
@@ -529,8 +537,13 @@ def export_behaviours(
     expert_returns = _measure(best, env_id, eval_episodes)
     target = EXPERT_RETURN_TARGETS[env_id]
     if expert_returns.mean() >= target:
-        write_level("expert", best, best_step, expert_returns,
-                    {"expert_target": target, "selection": "best training evaluation"})
+        write_level(
+            "expert",
+            best,
+            best_step,
+            expert_returns,
+            {"expert_target": target, "selection": "best training evaluation"},
+        )
         medium_target = config.medium_fraction * float(expert_returns.mean())
     else:
         medium_target = config.medium_fraction * target

@@ -87,15 +87,33 @@ def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) 
     (run_dir / "actors").mkdir(parents=True)
     (run_dir / "evaluations.jsonl").unlink(missing_ok=True)
     env = gym.make(ENV_ID)
-    model = SAC("MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.total_steps,
-                learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
-                tau=config.tau, policy_kwargs={"net_arch": list(config.hidden_sizes)}, seed=config.seed, verbose=0)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=config.learning_rate,
+        buffer_size=config.total_steps,
+        learning_starts=config.learning_starts,
+        batch_size=config.batch_size,
+        gamma=config.gamma,
+        tau=config.tau,
+        policy_kwargs={"net_arch": list(config.hidden_sizes)},
+        seed=config.seed,
+        verbose=0,
+    )
     weeks = list(config.eval_weeks)
     eval_envs = [gym.make(ENV_ID) for _ in weeks]
     random_return = float(week_returns(None, weeks, seed=config.seed, envs=eval_envs).mean())
-    write_json(run_dir / "run.json", {"config": asdict(config), "algorithm": ALGORITHM, "started": time.time(),
-                                      "command": " ".join(shlex.quote(a) for a in sys.argv),
-                                      "random_eval_return": random_return, "versions": library_versions()})
+    write_json(
+        run_dir / "run.json",
+        {
+            "config": asdict(config),
+            "algorithm": ALGORITHM,
+            "started": time.time(),
+            "command": " ".join(shlex.quote(a) for a in sys.argv),
+            "random_eval_return": random_return,
+            "versions": library_versions(),
+        },
+    )
     started = time.time()
     for step in snapshot_steps(config):
         if step > model.num_timesteps:
@@ -105,13 +123,21 @@ def train_sac(config: CityLearnSACConfig, run_dir: Path, progress: bool = True) 
         if step < fine_until(config):
             continue
         returns = week_returns(actor_from_payload(payload), weeks, envs=eval_envs)
-        record = {"step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                  "weeks": weeks, "time": time.time()}
+        record = {
+            "step": step,
+            "return_mean": float(returns.mean()),
+            "return_std": float(returns.std()),
+            "weeks": weeks,
+            "time": time.time(),
+        }
         with open(run_dir / "evaluations.jsonl", "a") as stream:
             stream.write(json.dumps(record) + "\n")
         if progress:
-            print(f"step {step:>7}/{config.total_steps}: saved {record['return_mean']:8.1f} kWh a week "
-                  f"(random {random_return:.1f}) | {time.time() - started:.0f} s", flush=True)
+            print(
+                f"step {step:>7}/{config.total_steps}: saved {record['return_mean']:8.1f} kWh a week "
+                f"(random {random_return:.1f}) | {time.time() - started:.0f} s",
+                flush=True,
+            )
     for environment in (env, *eval_envs):
         environment.close()
     return run_dir
@@ -123,8 +149,10 @@ def choose_levels(deterministic: list[dict], sampled: list[dict], random_return:
     best = max(deterministic, key=lambda record: record["return_mean"])
     span = best["return_mean"] - random_return
     if span <= 0:
-        raise ValueError(f"SAC's best evaluation ({best['return_mean']:.1f}) is not above random "
-                         f"({random_return:.1f}): nothing to choose levels from")
+        raise ValueError(
+            f"SAC's best evaluation ({best['return_mean']:.1f}) is not above random "
+            f"({random_return:.1f}): nothing to choose levels from"
+        )
     chosen = {"expert": best}
     for level, fraction in LEVEL_FRACTIONS.items():
         chosen[level] = min(sampled, key=lambda r: abs((r["return_mean"] - random_return) / span - fraction))
@@ -154,13 +182,21 @@ def export_levels(run_dir: Path, behaviours_dir: Path = BEHAVIOURS_DIR) -> list[
     seed = run["config"]["seed"]
     deterministic = [json.loads(line) for line in (run_dir / "evaluations.jsonl").read_text().splitlines() if line]
     sampled = sampled_evaluations(run_dir, list(run["config"]["eval_weeks"]), seed)
-    write_with(run_dir / "sampled_evaluations.jsonl",
-               lambda stream: stream.write("".join(json.dumps(record) + "\n" for record in sampled).encode()))
+    write_with(
+        run_dir / "sampled_evaluations.jsonl",
+        lambda stream: stream.write("".join(json.dumps(record) + "\n" for record in sampled).encode()),
+    )
     chosen = choose_levels(deterministic, sampled, run["random_eval_return"])
     behaviours_dir.mkdir(parents=True, exist_ok=True)
-    common = {"env_id": ENV_ID, "algorithm": ALGORITHM, "citylearn": citylearn_version(),
-              "training_command": run["command"], "training_config": run["config"], "versions": library_versions(),
-              "measured_on": f"all {WEEKS} weeks of the year, one episode each"}
+    common = {
+        "env_id": ENV_ID,
+        "algorithm": ALGORITHM,
+        "citylearn": citylearn_version(),
+        "training_command": run["command"],
+        "training_config": run["config"],
+        "versions": library_versions(),
+        "measured_on": f"all {WEEKS} weeks of the year, one episode each",
+    }
     measured = {"random": (week_returns(None, seed=seed), "uniform random actions in [-1, 1]")}
     for level, record in chosen.items():
         payload = _snapshot(run_dir, record["step"])
@@ -173,12 +209,21 @@ def export_levels(run_dir: Path, behaviours_dir: Path = BEHAVIOURS_DIR) -> list[
     random_mean, best_mean = float(measured["random"][0].mean()), float(measured["expert"][0].mean())
     written = []
     for level, (returns, acting) in measured.items():
-        manifest = {"level": level, **common, "acting": acting, "return_mean": float(returns.mean()),
-                    "return_std": float(returns.std()), "weeks": WEEKS,
-                    "normalized": 100.0 * (float(returns.mean()) - random_mean) / (best_mean - random_mean)}
+        manifest = {
+            "level": level,
+            **common,
+            "acting": acting,
+            "return_mean": float(returns.mean()),
+            "return_std": float(returns.std()),
+            "weeks": WEEKS,
+            "normalized": 100.0 * (float(returns.mean()) - random_mean) / (best_mean - random_mean),
+        }
         if level in chosen:
-            manifest |= {"env_steps": chosen[level]["step"], "training_eval_return": chosen[level]["return_mean"],
-                         "target_fraction_of_best": LEVEL_FRACTIONS.get(level, 1.0)}
+            manifest |= {
+                "env_steps": chosen[level]["step"],
+                "training_eval_return": chosen[level]["return_mean"],
+                "target_fraction_of_best": LEVEL_FRACTIONS.get(level, 1.0),
+            }
         write_json(behaviours_dir / f"{level}.json", manifest)
         written.append(behaviours_dir / f"{level}.json")
     return written

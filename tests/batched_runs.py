@@ -13,9 +13,19 @@ from common.runs.datasets import ensure_partition
 from common.runs.engine import BatchedRun
 from common.runs.recorder import write_resolved_config
 
-TINY = {"rounds": 3, "eval_every": 1, "eval_episodes": 1, "final_eval_episodes": 1, "local_epochs": 1,
-        "transitions_per_client": 300, "hidden_sizes": [16, 16], "batch_size": 64, "engine": "batched",
-        "client_mix": {"expert": 2, "degraded": 1}, "clients_per_round": 2}
+TINY = {
+    "rounds": 3,
+    "eval_every": 1,
+    "eval_episodes": 1,
+    "final_eval_episodes": 1,
+    "local_epochs": 1,
+    "transitions_per_client": 300,
+    "hidden_sizes": [16, 16],
+    "batch_size": 64,
+    "engine": "batched",
+    "client_mix": {"expert": 2, "degraded": 1},
+    "clients_per_round": 2,
+}
 
 
 def tiny_config(tmp_path: Path, **settings):

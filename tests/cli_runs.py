@@ -12,17 +12,33 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-TINY = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300",
-        "client_mix={expert: 1, random: 1}", "hidden_sizes=32,32", "eval_episodes=2", "final_eval_episodes=2",
-        "batch_size=64"]
+TINY = [
+    "task=pendulum",
+    "rounds=2",
+    "local_epochs=1",
+    "transitions_per_client=300",
+    "client_mix={expert: 1, random: 1}",
+    "hidden_sizes=32,32",
+    "eval_episodes=2",
+    "final_eval_episodes=2",
+    "batch_size=64",
+]
 
 
 def run_fedora(tmp_path: Path, *extra: str, timeout: int = 300) -> tuple[subprocess.CompletedProcess, Path]:
-    sets = [arg for item in [*TINY, f"output_dir={tmp_path / 'runs'}", f"data_dir={tmp_path / 'data'}"]
-            for arg in ("--set", item)]
-    process = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", *sets, *extra], cwd=REPO,
-                             capture_output=True, text=True, timeout=timeout,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    sets = [
+        arg
+        for item in [*TINY, f"output_dir={tmp_path / 'runs'}", f"data_dir={tmp_path / 'data'}"]
+        for arg in ("--set", item)
+    ]
+    process = subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", "run", *sets, *extra],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     run_dirs = sorted((tmp_path / "runs").glob("*"))
     assert process.returncode == 0, process.stdout[-4000:] + process.stderr[-4000:]
     assert len(run_dirs) == 1

@@ -9,8 +9,12 @@ import subprocess
 from functools import cache
 from pathlib import Path
 
-PLUGIN_DIRS = [Path.home() / ".docker" / "cli-plugins", Path("/usr/local/lib/docker/cli-plugins"),
-               Path("/usr/libexec/docker/cli-plugins"), Path("/usr/lib/docker/cli-plugins")]
+PLUGIN_DIRS = [
+    Path.home() / ".docker" / "cli-plugins",
+    Path("/usr/local/lib/docker/cli-plugins"),
+    Path("/usr/libexec/docker/cli-plugins"),
+    Path("/usr/lib/docker/cli-plugins"),
+]
 
 
 @cache

@@ -33,8 +33,9 @@ def _ip(*args: str, namespace: str | None = None) -> subprocess.CompletedProcess
 def _ip_ok(*args: str, namespace: str | None = None) -> None:
     result = _ip(*args, namespace=namespace)
     if result.returncode != 0:
-        raise RuntimeError(f"`ip {' '.join(args)}`{f' in {namespace}' if namespace else ''} failed: "
-                           f"{result.stderr.strip()}")
+        raise RuntimeError(
+            f"`ip {' '.join(args)}`{f' in {namespace}' if namespace else ''} failed: {result.stderr.strip()}"
+        )
 
 
 def namespaces_unavailable() -> str | None:
@@ -90,8 +91,19 @@ class Network:
                 namespace = self.namespace(host)
                 self._add_namespace(namespace)
                 port = f"port{index}"  # the switch's end of this host's cable
-                _ip_ok("link", "add", "eth0", "netns", namespace, "type", "veth", "peer", "name", port,
-                       namespace=self.switch)
+                _ip_ok(
+                    "link",
+                    "add",
+                    "eth0",
+                    "netns",
+                    namespace,
+                    "type",
+                    "veth",
+                    "peer",
+                    "name",
+                    port,
+                    namespace=self.switch,
+                )
                 _ip_ok("link", "set", port, "master", "br0", "up", namespace=self.switch)
                 _ip_ok("addr", "add", f"{address}/{self.prefix_length}", "dev", "eth0", namespace=namespace)
                 _ip_ok("link", "set", "eth0", "up", namespace=namespace)
@@ -99,8 +111,9 @@ class Network:
                 if self.names:
                     etc = ETC_NETNS / namespace
                     etc.mkdir(parents=True, exist_ok=True)
-                    (etc / "hosts").write_text("127.0.0.1 localhost\n" + "".join(
-                        f"{address} {name}\n" for name, address in self.names.items()))
+                    (etc / "hosts").write_text(
+                        "127.0.0.1 localhost\n" + "".join(f"{address} {name}\n" for name, address in self.names.items())
+                    )
         except BaseException:
             self.delete()
             raise
@@ -143,8 +156,9 @@ class Processes:
 
     def start(self, name: str, command: list[str], env: Mapping[str, str], cwd: Path) -> subprocess.Popen:
         with open(self.log_path(name), "wb") as log:
-            process = subprocess.Popen(command, env=dict(env), cwd=cwd, stdin=subprocess.DEVNULL, stdout=log,
-                                       stderr=subprocess.STDOUT)
+            process = subprocess.Popen(
+                command, env=dict(env), cwd=cwd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT
+            )
         self.started[name] = process
         return process
 

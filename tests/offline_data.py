@@ -21,19 +21,27 @@ def episodes(seed: int, count: int, length: int, obs_dim: int = 3) -> list[dict[
         actions = rng.uniform(LOW, HIGH, size=(length, 2)).astype(np.float32)
         observations = np.cumsum(rng.normal(size=(length + 1, obs_dim)), axis=0).astype(np.float32) * 0.1
         rewards = (-np.abs(observations[1:, 0]) + 0.1 * actions[:, 1]).astype(np.float32)
-        out.append({"observations": observations, "actions": actions, "rewards": rewards,
-                    "terminations": np.zeros(length, dtype=bool),
-                    "truncations": np.eye(1, length, length - 1, dtype=bool)[0]})
+        out.append(
+            {
+                "observations": observations,
+                "actions": actions,
+                "rewards": rewards,
+                "terminations": np.zeros(length, dtype=bool),
+                "truncations": np.eye(1, length, length - 1, dtype=bool)[0],
+            }
+        )
     return out
 
 
 def flat(eps: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    return {"observations": np.concatenate([e["observations"][:-1] for e in eps]),
-            "next_observations": np.concatenate([e["observations"][1:] for e in eps]),
-            "actions": np.concatenate([e["actions"] for e in eps]),
-            "rewards": np.concatenate([e["rewards"] for e in eps]),
-            "terminals": np.concatenate([e["terminations"] for e in eps]).astype(np.float32),
-            "timeouts": np.concatenate([e["truncations"] for e in eps]).astype(np.float32)}
+    return {
+        "observations": np.concatenate([e["observations"][:-1] for e in eps]),
+        "next_observations": np.concatenate([e["observations"][1:] for e in eps]),
+        "actions": np.concatenate([e["actions"] for e in eps]),
+        "rewards": np.concatenate([e["rewards"] for e in eps]),
+        "terminals": np.concatenate([e["terminations"] for e in eps]).astype(np.float32),
+        "timeouts": np.concatenate([e["truncations"] for e in eps]).astype(np.float32),
+    }
 
 
 def write_npz(path: Path, eps: list[dict[str, np.ndarray]]) -> Path:
@@ -58,10 +66,25 @@ def write_minari(root: Path, dataset_id: str, eps: list[dict[str, np.ndarray]], 
     from minari.data_collector import EpisodeBuffer
 
     os.environ["MINARI_DATASETS_PATH"] = str(root)
-    buffers = [EpisodeBuffer(id=i, observations=e["observations"], actions=e["actions"], rewards=e["rewards"],
-                             terminations=e["terminations"], truncations=e["truncations"]) for i, e in enumerate(eps)]
+    buffers = [
+        EpisodeBuffer(
+            id=i,
+            observations=e["observations"],
+            actions=e["actions"],
+            rewards=e["rewards"],
+            terminations=e["terminations"],
+            truncations=e["truncations"],
+        )
+        for i, e in enumerate(eps)
+    ]
     minari.create_dataset_from_buffers(
-        dataset_id=dataset_id, buffer=buffers, algorithm_name="random", author="me", description="my robot",
+        dataset_id=dataset_id,
+        buffer=buffers,
+        algorithm_name="random",
+        author="me",
+        description="my robot",
         observation_space=gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
-        action_space=gym.spaces.Box(LOW, HIGH, dtype=np.float32), data_format="hdf5")
+        action_space=gym.spaces.Box(LOW, HIGH, dtype=np.float32),
+        data_format="hdf5",
+    )
     return root / dataset_id

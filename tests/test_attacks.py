@@ -25,10 +25,12 @@ def update() -> LocalUpdate:
 def test_scale_and_sign_flip_send_the_update_scaled_and_negated():
     rng = np.random.default_rng(0)
     honest = TRAINED - FEDERATED
-    np.testing.assert_allclose(poisoned_vector("scale", TRAINED, FEDERATED, 7.0, rng) - FEDERATED, 7 * honest,
-                               rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(poisoned_vector("sign-flip", TRAINED, FEDERATED, 7.0, rng) - FEDERATED, -honest,
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        poisoned_vector("scale", TRAINED, FEDERATED, 7.0, rng) - FEDERATED, 7 * honest, rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        poisoned_vector("sign-flip", TRAINED, FEDERATED, 7.0, rng) - FEDERATED, -honest, rtol=1e-5, atol=1e-6
+    )
 
 
 def test_a_random_update_has_the_honest_norm_and_is_the_same_for_a_seed_and_round():
@@ -46,33 +48,51 @@ def test_honest_clients_send_what_they_trained_and_an_inflated_j_goes_with_any_a
     assert attacked_update(config, "client-001", 1, trained, FEDERATED, FEDERATED) is trained
     liar = attacked_update(config, "client-000", 1, update(), FEDERATED, FEDERATED)
     assert liar.metrics == dataclasses.replace(update().metrics, policy_value=1e6)
-    only_j = attacked_update(dataclasses.replace(config, attack="none"), "client-000", 1, update(), FEDERATED,
-                             FEDERATED)
+    only_j = attacked_update(
+        dataclasses.replace(config, attack="none"), "client-000", 1, update(), FEDERATED, FEDERATED
+    )
     np.testing.assert_array_equal(only_j.actor_vector, TRAINED)
     assert only_j.metrics.policy_value == 1e6
 
 
-@pytest.mark.parametrize("settings, message", [
-    (["attack=flood", "attack_clients=[0]"], "field 'attack' = 'flood'"),
-    (["attack=scale", "attack_clients=[0,0]"], "field 'attack_clients'.*distinct client indices between 0 and"),
-    (["attack=scale", "attack_clients=[99]"], "field 'attack_clients'"),
-    (["attack_clients=[1]"], "no attackers unless attack or attack_policy_value"),
-])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (["attack=flood", "attack_clients=[0]"], "field 'attack' = 'flood'"),
+        (["attack=scale", "attack_clients=[0,0]"], "field 'attack_clients'.*distinct client indices between 0 and"),
+        (["attack=scale", "attack_clients=[99]"], "field 'attack_clients'"),
+        (["attack_clients=[1]"], "no attackers unless attack or attack_policy_value"),
+    ],
+)
 def test_a_bad_attack_is_one_error_naming_the_field(settings, message):
     with pytest.raises(ConfigError, match=message):
         load_config("pendulum", settings)
 
 
 def test_the_flower_client_sends_the_same_attack_as_the_batched_engine(tmp_path):
-    attack = ["--set", "rounds=1", "--set", "attack=sign-flip", "--set", "attack_clients=[0]",
-              "--set", "attack_policy_value=50", "--set", "robust_aggregation=norm-clip"]
+    attack = [
+        "--set",
+        "rounds=1",
+        "--set",
+        "attack=sign-flip",
+        "--set",
+        "attack_clients=[0]",
+        "--set",
+        "attack_policy_value=50",
+        "--set",
+        "robust_aggregation=norm-clip",
+    ]
     vectors = []
     for engine in ("flower", "batched"):
         _, run_dir = run_fedora(tmp_path / engine, *attack, "--set", f"engine={engine}")
         check_run_dir(run_dir, rounds=1)
         vectors.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
-    honest = torch.load(run_fedora(tmp_path / "honest", "--set", "rounds=1", "--set", "engine=batched")[1]
-                        / "checkpoints" / "latest.pt", weights_only=True)
+    honest = torch.load(
+        run_fedora(tmp_path / "honest", "--set", "rounds=1", "--set", "engine=batched")[1]
+        / "checkpoints"
+        / "latest.pt",
+        weights_only=True,
+    )
     for name in ("actor", "critic"):
         assert (vectors[0][name] - vectors[1][name]).abs().max() <= 1e-5, name
         assert (vectors[0][name] - honest[name]).abs().max() > 1e-3, name  # the attack did change the model

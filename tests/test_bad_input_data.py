@@ -20,10 +20,13 @@ def hopper_arrays() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
     terminals = np.zeros(ROWS, dtype=bool)
     terminals[99::100] = True
-    return {"observations": rng.standard_normal((ROWS, OBS_DIM)).astype(np.float32),
-            "actions": rng.uniform(-1, 1, (ROWS, ACT_DIM)).astype(np.float32),
-            "rewards": rng.standard_normal(ROWS).astype(np.float32),
-            "terminals": terminals, "timeouts": np.zeros(ROWS, dtype=bool)}
+    return {
+        "observations": rng.standard_normal((ROWS, OBS_DIM)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (ROWS, ACT_DIM)).astype(np.float32),
+        "rewards": rng.standard_normal(ROWS).astype(np.float32),
+        "terminals": terminals,
+        "timeouts": np.zeros(ROWS, dtype=bool),
+    }
 
 
 def write_hdf5(path: Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -34,9 +37,24 @@ def write_hdf5(path: Path, arrays: dict[str, np.ndarray]) -> Path:
 
 
 def build_from(tmp_path: Path, source: Path) -> int:
-    return fedora_main(["data", "build", "Hopper-v5", "--spec", "expert=1", "--size", "100", "--out",
-                        str(tmp_path / "part"), "--datasets-dir", str(tmp_path / "minari"), "--from",
-                        f"expert={source}", "--no-progress"])
+    return fedora_main(
+        [
+            "data",
+            "build",
+            "Hopper-v5",
+            "--spec",
+            "expert=1",
+            "--size",
+            "100",
+            "--out",
+            str(tmp_path / "part"),
+            "--datasets-dir",
+            str(tmp_path / "minari"),
+            "--from",
+            f"expert={source}",
+            "--no-progress",
+        ]
+    )
 
 
 def test_valid_data_builds(tmp_path):
@@ -65,14 +83,23 @@ def actions_outside_bounds() -> np.ndarray:
 
 
 BAD_FIELDS = {
-    "float64 reward 1e300": ("rewards", huge_reward,
-                             r"field 'rewards' contains NaN or Inf as float32 \(row 7: 1\.e\+300"),
+    "float64 reward 1e300": (
+        "rewards",
+        huge_reward,
+        r"field 'rewards' contains NaN or Inf as float32 \(row 7: 1\.e\+300",
+    ),
     "terminals as bytes": ("terminals", terminals_as_bytes, r"field 'terminals' has dtype \|S5; expected real numbers"),
-    "complex observations": ("observations", lambda: hopper_arrays()["observations"].astype(np.complex64),
-                             r"field 'observations' has dtype complex64; expected real numbers"),
-    "actions outside the bounds": ("actions", actions_outside_bounds,
-                                   r"field 'actions' holds 1e\+06 at row 5, column 1, outside the task's action "
-                                   r"bounds \[-1, 1\]"),
+    "complex observations": (
+        "observations",
+        lambda: hopper_arrays()["observations"].astype(np.complex64),
+        r"field 'observations' has dtype complex64; expected real numbers",
+    ),
+    "actions outside the bounds": (
+        "actions",
+        actions_outside_bounds,
+        r"field 'actions' holds 1e\+06 at row 5, column 1, outside the task's action "
+        r"bounds \[-1, 1\]",
+    ),
 }
 
 
@@ -103,8 +130,9 @@ def test_a_declared_shape_the_file_does_not_hold_is_refused_before_reading(tmp_p
     with h5py.File(source, "w") as file:
         for key, value in arrays.items():
             if key == "observations":
-                file.create_dataset(key, shape=(10**10, OBS_DIM), dtype=np.float64, chunks=(1024, OBS_DIM),
-                                    fillvalue=0.0)
+                file.create_dataset(
+                    key, shape=(10**10, OBS_DIM), dtype=np.float64, chunks=(1024, OBS_DIM), fillvalue=0.0
+                )
             else:
                 file.create_dataset(key, data=value)
     assert source.stat().st_size < 64 * 1024

@@ -102,8 +102,10 @@ def test_an_unusable_client_name_is_replaced_by_the_node_id_and_never_splits_a_l
         strategy.aggregate_fit(1, sent, [RuntimeError("client said:\nforged line")])
     row = strategy.server.recorder.rows[-1]
     assert row["clients_used"] == len(sent)
-    assert {key.split("/", 1)[1] for key in row if key.startswith("actor_weight/")} == \
-        {"honest", *(f"node-n{index}" for index in range(len(BAD_NAMES)))}
+    assert {key.split("/", 1)[1] for key in row if key.startswith("actor_weight/")} == {
+        "honest",
+        *(f"node-n{index}" for index in range(len(BAD_NAMES))),
+    }
     assert max(len(line) for line in (tmp_path / "metrics.csv").read_text().splitlines()) < 10_000
     assert all("\n" not in message and len(message) < 1000 for message in messages), messages
     assert sum("claims the client name" in message for message in messages) == len(BAD_NAMES)
@@ -131,12 +133,33 @@ def test_an_unusable_name_a_node_answers_when_asked_is_replaced_too(tmp_path):
 
 # --- the property: random headers, shapes, dtypes, payloads and metrics --------------------------------------
 
-DESCRS = ["<f4", ">f4", "<f8", "<f2", "|u1", "<i4", "<i8", "|b1", "<c8", "<U4", "|S3", "|V8", "|O", "<M8[s]",
-          [("a", "<f4"), ("b", "<i8")]]
-scalars = st.one_of(st.floats(), st.integers(min_value=-(10**400), max_value=10**400), st.booleans(),
-                    st.text(max_size=12), st.binary(max_size=8))
-names = st.one_of(st.sampled_from(["a", "b", "honest", "node-honest", "x" * 65, "a\nb", "a,b", "../up"]),
-                  st.text(max_size=80))
+DESCRS = [
+    "<f4",
+    ">f4",
+    "<f8",
+    "<f2",
+    "|u1",
+    "<i4",
+    "<i8",
+    "|b1",
+    "<c8",
+    "<U4",
+    "|S3",
+    "|V8",
+    "|O",
+    "<M8[s]",
+    [("a", "<f4"), ("b", "<i8")],
+]
+scalars = st.one_of(
+    st.floats(),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.booleans(),
+    st.text(max_size=12),
+    st.binary(max_size=8),
+)
+names = st.one_of(
+    st.sampled_from(["a", "b", "honest", "node-honest", "x" * 65, "a\nb", "a,b", "../up"]), st.text(max_size=80)
+)
 METRIC_KEYS = [wire_key(name) for name in METRIC_FIELDS] + ["actor-fingerprint", "critic-fingerprint", "other"]
 
 
@@ -151,24 +174,32 @@ def vector_bytes(draw, length: int) -> bytes:
         return ndarray_to_bytes(values)
     if kind == "bytes":
         return draw(st.binary(max_size=200))
-    shape = draw(st.one_of(st.just((length,)), st.tuples(st.integers(-5, 10**13)),
-                           st.lists(st.integers(0, 10**6), max_size=4).map(tuple)))
+    shape = draw(
+        st.one_of(
+            st.just((length,)),
+            st.tuples(st.integers(-5, 10**13)),
+            st.lists(st.integers(0, 10**6), max_size=4).map(tuple),
+        )
+    )
     payload = draw(st.one_of(st.binary(max_size=64), st.just(b"\0" * 4 * length)))
     version = draw(st.sampled_from([(1, 0), (2, 0), (3, 0)]))
-    header = draw(st.one_of(st.builds(npy_header, st.sampled_from(DESCRS), st.just(shape), st.booleans()),
-                            st.text(max_size=40)))
+    header = draw(
+        st.one_of(st.builds(npy_header, st.sampled_from(DESCRS), st.just(shape), st.booleans()), st.text(max_size=40))
+    )
     return npy_bytes(header, payload, version)
 
 
 @st.composite
 def hostile_reply(draw, index: int) -> tuple[NamedProxy, FitRes]:
     actor, critic = VECTORS
-    proxy, fit_res = reply(draw(names), actor, critic, draw(st.floats(-1e300, 1e300)),
-                           size=draw(st.integers(-10, 10**400)))
+    proxy, fit_res = reply(
+        draw(names), actor, critic, draw(st.floats(-1e300, 1e300)), size=draw(st.integers(-10, 10**400))
+    )
     proxy.cid = f"node{index}"
     tensors = [draw(vector_bytes(length)) for length in LENGTHS]
-    fit_res.parameters = Parameters(tensors=draw(st.sampled_from([tensors, tensors[:1], [*tensors, b""]])),
-                                    tensor_type="numpy.ndarray")
+    fit_res.parameters = Parameters(
+        tensors=draw(st.sampled_from([tensors, tensors[:1], [*tensors, b""]])), tensor_type="numpy.ndarray"
+    )
     fit_res.metrics.update(draw(st.dictionaries(st.sampled_from(METRIC_KEYS), scalars, max_size=3)))
     for key in draw(st.sets(st.sampled_from(METRIC_KEYS + ["client-name"]), max_size=2)):
         fit_res.metrics.pop(key, None)

@@ -18,15 +18,30 @@ from pathlib import Path
 import pytest
 import yaml
 
-TINY = {"rounds": 1, "local_epochs": 1, "eval_every": 1, "eval_episodes": 1, "final_eval_episodes": 1,
-        "transitions_per_client": 300, "hidden_sizes": [16, 16], "batch_size": 64,
-        "client_mix": {"expert": 1, "random": 1}, "engine": "batched"}
+TINY = {
+    "rounds": 1,
+    "local_epochs": 1,
+    "eval_every": 1,
+    "eval_episodes": 1,
+    "final_eval_episodes": 1,
+    "transitions_per_client": 300,
+    "hidden_sizes": [16, 16],
+    "batch_size": 64,
+    "client_mix": {"expert": 1, "random": 1},
+    "engine": "batched",
+}
 TINY_SETS = [item for key, value in TINY.items() for item in ("--set", f"{key}={json.dumps(value)}")]
 
 
 def fedora(*args: str, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True,
-                          timeout=timeout, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 def assert_one_line(process: subprocess.CompletedProcess, *words: str) -> str:
@@ -39,8 +54,9 @@ def assert_one_line(process: subprocess.CompletedProcess, *words: str) -> str:
     return lines[0]
 
 
-def experiment_file(path: Path, grid: dict | None = None, cells: list | None = None, settings: dict | None = None,
-                    name: str = "e") -> Path:
+def experiment_file(
+    path: Path, grid: dict | None = None, cells: list | None = None, settings: dict | None = None, name: str = "e"
+) -> Path:
     body = {"name": name, "base": "pendulum", "set": {**TINY, **(settings or {})}, "grid": grid or {"seed": [0]}}
     if cells:
         body["cells"] = cells
@@ -59,8 +75,7 @@ def finished(tmp_path_factory, env) -> Path:
     """A finished tiny experiment of one cell over seeds 0 and 1 (its output directory)."""
     root = tmp_path_factory.mktemp("finished")
     out = root / "out"
-    process = fedora("experiment", str(experiment_file(root / "e.yaml", {"seed": [0, 1]})), "--out", str(out),
-                     env=env)
+    process = fedora("experiment", str(experiment_file(root / "e.yaml", {"seed": [0, 1]})), "--out", str(out), env=env)
     assert process.returncode == 0, process.stderr[-3000:]
     return out
 
@@ -76,24 +91,40 @@ def copied_run(finished: Path, tmp_path: Path, unfinished: bool = True) -> Path:
 
 # --- 1. two cells, one run directory; repeated grid values; duplicated runs in a report ---
 
+
 def test_cells_whose_names_map_to_one_run_directory_are_refused(tmp_path, env):
     cells = [{"name": "a b", "set": {"local_epochs": 1}}, {"name": "a_b", "set": {"local_epochs": 2}}]
-    process = fedora("experiment", str(experiment_file(tmp_path / "e.yaml", cells=cells)), "--out",
-                     str(tmp_path / "out"), "--list", env=env)
+    process = fedora(
+        "experiment",
+        str(experiment_file(tmp_path / "e.yaml", cells=cells)),
+        "--out",
+        str(tmp_path / "out"),
+        "--list",
+        env=env,
+    )
     assert_one_line(process, "'a b'", "'a_b'", "a_b__seed0")
 
 
 @pytest.mark.parametrize("grid", [{"seed": [0, 0]}, {"algorithm": ["fedora", "fedora"], "seed": [0]}])
 def test_repeated_grid_values_are_refused(tmp_path, env, grid):
-    process = fedora("experiment", str(experiment_file(tmp_path / "e.yaml", grid)), "--out", str(tmp_path / "out"),
-                     "--list", env=env)
+    process = fedora(
+        "experiment", str(experiment_file(tmp_path / "e.yaml", grid)), "--out", str(tmp_path / "out"), "--list", env=env
+    )
     field = next(field for field, values in grid.items() if len(values) == 2)
     assert_one_line(process, f"grid field '{field}'", "repeat")
 
 
 def test_repeated_seeds_on_the_command_line_are_refused(tmp_path, env):
-    process = fedora("experiment", str(experiment_file(tmp_path / "e.yaml")), "--seeds", "1,1", "--out",
-                     str(tmp_path / "out"), "--list", env=env)
+    process = fedora(
+        "experiment",
+        str(experiment_file(tmp_path / "e.yaml")),
+        "--seeds",
+        "1,1",
+        "--out",
+        str(tmp_path / "out"),
+        "--list",
+        env=env,
+    )
     assert_one_line(process, "--seeds", "repeat")
 
 
@@ -110,23 +141,37 @@ def test_report_counts_each_cell_and_seed_once(finished, tmp_path, env):
 
 # --- 4. settings that validate but cannot run ---
 
-@pytest.mark.parametrize("setting, field", [("client_mix={expert: 2147483647}", "client_mix"),
-                                            ("batch_size=2147483647", "batch_size"),
-                                            ("transitions_per_client=2147483647", "transitions_per_client")])
+
+@pytest.mark.parametrize(
+    "setting, field",
+    [
+        ("client_mix={expert: 2147483647}", "client_mix"),
+        ("batch_size=2147483647", "batch_size"),
+        ("transitions_per_client=2147483647", "transitions_per_client"),
+    ],
+)
 def test_settings_beyond_memory_are_refused_before_a_run_directory(tmp_path, env, setting, field):
     out = tmp_path / "runs"
-    process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env,
-                     timeout=300)
+    process = fedora(
+        "run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env, timeout=300
+    )
     assert_one_line(process, field, "memory")
     assert not out.exists()
 
 
 # --- 6. one line where a traceback was ---
 
+
 @pytest.mark.parametrize("seeds", [["a", "b"], [2.7]])
 def test_grid_seeds_must_be_whole_numbers(tmp_path, env, seeds):
-    process = fedora("experiment", str(experiment_file(tmp_path / "e.yaml", {"seed": seeds})), "--out",
-                     str(tmp_path / "out"), "--list", env=env)
+    process = fedora(
+        "experiment",
+        str(experiment_file(tmp_path / "e.yaml", {"seed": seeds})),
+        "--out",
+        str(tmp_path / "out"),
+        "--list",
+        env=env,
+    )
     assert_one_line(process, "seed", repr(seeds[0]))
 
 
@@ -135,8 +180,9 @@ def test_resume_with_a_damaged_checkpoint_is_one_line(finished, tmp_path, env, d
     run_dir = copied_run(finished, tmp_path)
     checkpoint = run_dir / "checkpoints" / "latest.pt"
     content = checkpoint.read_bytes()
-    checkpoint.write_bytes({"truncated": content[: len(content) // 2], "empty": b"",
-                            "random": os.urandom(len(content))}[damage])
+    checkpoint.write_bytes(
+        {"truncated": content[: len(content) // 2], "empty": b"", "random": os.urandom(len(content))}[damage]
+    )
     assert_one_line(fedora("run", "--resume", str(run_dir), env=env), "latest.pt")
 
 
@@ -160,12 +206,18 @@ def test_report_over_damaged_run_files_is_one_line(finished, tmp_path, env, dama
     run_dir = min((copy / "runs").iterdir())
     name = "config.yaml" if damage == "broken config" else "summary.json"
     text = (run_dir / name).read_text()
-    (run_dir / name).write_text({"truncated summary": text[: len(text) // 2], "list summary": "[1, 2]",
-                                 "broken config": "seed: [0\nalgorithm: {"}[damage])
+    (run_dir / name).write_text(
+        {
+            "truncated summary": text[: len(text) // 2],
+            "list summary": "[1, 2]",
+            "broken config": "seed: [0\nalgorithm: {",
+        }[damage]
+    )
     assert_one_line(fedora("report", str(copy), env=env), name)
 
 
 # --- 7. results wrong or unflagged ---
+
 
 @pytest.mark.parametrize("content", ["", "round,server_return\n1,"])
 def test_a_run_without_evaluated_rounds_is_flagged_and_written_as_null(finished, tmp_path, env, content):
@@ -218,9 +270,11 @@ def test_a_huge_field_in_metrics_does_not_crash_resume_or_report(finished, tmp_p
 
 # --- 8. huge grids ---
 
+
 def big_grid(path: Path, seeds: int, epochs: int, settings: dict | None = None) -> Path:
-    return experiment_file(path, {"seed": list(range(seeds)), "local_epochs": list(range(1, epochs + 1))},
-                           settings=settings)
+    return experiment_file(
+        path, {"seed": list(range(seeds)), "local_epochs": list(range(1, epochs + 1))}, settings=settings
+    )
 
 
 def test_a_grid_over_the_threshold_asks_for_yes(tmp_path, env):
@@ -244,14 +298,22 @@ def test_planning_is_linear_in_the_grid(tmp_path, env):
 
 # --- 9. failed starts remove what they made ---
 
-@pytest.mark.parametrize("setting, field", [("partition_dir=/etc", "partition_dir"), ("data_dir=/proc", "data_dir"),
-                                            ("client_mix={expert: 2147483647}", "client_mix")])
+
+@pytest.mark.parametrize(
+    "setting, field",
+    [
+        ("partition_dir=/etc", "partition_dir"),
+        ("data_dir=/proc", "data_dir"),
+        ("client_mix={expert: 2147483647}", "client_mix"),
+    ],
+)
 def test_failed_starts_leave_no_run_directory(tmp_path, env, setting, field):
     out = tmp_path / "runs"
     out.mkdir()
     (out / "kept.txt").write_text("someone else's")
-    process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env,
-                     timeout=300)
+    process = fedora(
+        "run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env, timeout=300
+    )
     assert_one_line(process, field)
     assert sorted(p.name for p in out.iterdir()) == ["kept.txt"]
 

@@ -28,10 +28,13 @@ DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.i
 def learners(algorithm: str, precision: str = "fp32", device: str = "cpu"):
     config = resolve(ExperimentConfig(algorithm=algorithm, batch_size=64, decay_rate=0.9))
     datasets = [synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)]
-    singles = [LocalLearner(SPEC, objective(config), d, 3e-4, 3e-4, torch.device(device), seed)
-               for d, seed in zip(datasets, SEEDS)]
-    batched = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device(device), SEEDS,
-                             precision=precision)
+    singles = [
+        LocalLearner(SPEC, objective(config), d, 3e-4, 3e-4, torch.device(device), seed)
+        for d, seed in zip(datasets, SEEDS)
+    ]
+    batched = BatchedLearner(
+        SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device(device), SEEDS, precision=precision
+    )
     return config, singles, batched
 
 
@@ -71,8 +74,9 @@ def test_a_batched_clients_state_continues_in_a_single_learner_and_back():
         single.load_state_dict(state)
     expected = [learner.run_round(actor, critic, k) for learner, k in zip(singles, steps)]
     datasets = [synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)]
-    again = BatchedLearner(SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), SEEDS,
-                           states=batched.state_dicts())
+    again = BatchedLearner(
+        SPEC, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), SEEDS, states=batched.state_dicts()
+    )
     got = again.run_round(actor, critic, steps)
     for single, mine in zip(expected, got):
         assert np.abs(single.actor_vector - mine.actor_vector).max() <= TOLERANCE
@@ -101,12 +105,39 @@ def test_subnormals_compute_as_zero_while_training_and_as_ieee_after():
 
 
 def test_bench_json_is_the_last_line_and_names_the_machine(capsys):
-    assert fedora_main(["bench", "--clients", "2", "--engine", "batched", "--steps", "3", "--warmup", "2",
-                        "--threads", "1", "--json"]) == 0
+    assert (
+        fedora_main(
+            [
+                "bench",
+                "--clients",
+                "2",
+                "--engine",
+                "batched",
+                "--steps",
+                "3",
+                "--warmup",
+                "2",
+                "--threads",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.strip().splitlines()
     result = json.loads(lines[-1])
-    assert {"client_steps_per_s", "clients", "precision", "device", "threads", "engine", "processor",
-            "native_bf16", "freed_memory_retained", "denormals_flushed"} <= set(result)
+    assert {
+        "client_steps_per_s",
+        "clients",
+        "precision",
+        "device",
+        "threads",
+        "engine",
+        "processor",
+        "native_bf16",
+        "freed_memory_retained",
+        "denormals_flushed",
+    } <= set(result)
     assert result["freed_memory_retained"] is (platform.libc_ver()[0] == "glibc")
     assert isinstance(result["denormals_flushed"], bool)
     assert result["clients"] == 2 and result["engine"] == "batched" and result["threads"] == 1

@@ -33,9 +33,18 @@ def snapshot(step: int, mean_bias: float = 0.0, log_std: float = -1.0, seed: int
     with torch.no_grad():
         head.weight.zero_()
         head.bias.fill_(log_std)
-    return {"format": ACTOR_FORMAT, "env_id": "Hopper-v5", "obs_dim": OBS_DIM, "action_dim": ACT_DIM,
-            "hidden_sizes": [8, 8], "action_low": [-1.0] * ACT_DIM, "action_high": [1.0] * ACT_DIM,
-            "state_dict": net.state_dict(), "log_std_head": head.state_dict(), "num_timesteps": step}
+    return {
+        "format": ACTOR_FORMAT,
+        "env_id": "Hopper-v5",
+        "obs_dim": OBS_DIM,
+        "action_dim": ACT_DIM,
+        "hidden_sizes": [8, 8],
+        "action_low": [-1.0] * ACT_DIM,
+        "action_high": [1.0] * ACT_DIM,
+        "state_dict": net.state_dict(),
+        "log_std_head": head.state_dict(),
+        "num_timesteps": step,
+    }
 
 
 def write_snapshots(directory: Path, payloads: dict[int, dict]) -> None:
@@ -46,8 +55,9 @@ def write_snapshots(directory: Path, payloads: dict[int, dict]) -> None:
 
 def test_rollout_follows_the_snapshot_schedule(tmp_path):
     # uniform before step 100, then snapshot 100 (actions near -1), from step 200 snapshot 200 (near +1)
-    write_snapshots(tmp_path, {100: snapshot(100, mean_bias=-5.0, log_std=-10),
-                               200: snapshot(200, mean_bias=5.0, log_std=-10)})
+    write_snapshots(
+        tmp_path, {100: snapshot(100, mean_bias=-5.0, log_std=-10), 200: snapshot(200, mean_bias=5.0, log_std=-10)}
+    )
     schedule = snapshot_schedule(tmp_path, 300)
     assert [step for step, _ in schedule] == [100, 200] and snapshot_schedule(tmp_path, 200)[-1][0] == 100
     arrays = rollout_snapshots("Hopper-v5", schedule, 300, learning_starts=100, seed=3)
@@ -78,10 +88,23 @@ def write_run(run_dir: Path, returns: dict[int, float], best: int) -> None:
     write_snapshots(run_dir / "actors", {step: snapshot(step, seed=step) for step in returns})
     torch.save(snapshot(best, seed=best), run_dir / "actors" / "best.pt")
     config = {**behaviour_training.BehaviourTrainingConfig(env_id="Hopper-v5").__dict__, "learning_starts": 100}
-    (run_dir / "run.json").write_text(json.dumps({"config": config, "algorithm": "TQC (sbx-rl)", "command": "x",
-                                                   "versions": {}, "checkpoint_step": max(returns)}))
-    (run_dir / "evaluations.jsonl").write_text("".join(
-        json.dumps({"step": step, "return_mean": value, "return_std": 0.0}) + "\n" for step, value in returns.items()))
+    (run_dir / "run.json").write_text(
+        json.dumps(
+            {
+                "config": config,
+                "algorithm": "TQC (sbx-rl)",
+                "command": "x",
+                "versions": {},
+                "checkpoint_step": max(returns),
+            }
+        )
+    )
+    (run_dir / "evaluations.jsonl").write_text(
+        "".join(
+            json.dumps({"step": step, "return_mean": value, "return_std": 0.0}) + "\n"
+            for step, value in returns.items()
+        )
+    )
 
 
 def test_export_writes_levels_and_a_medium_replay_that_builds(tmp_path, monkeypatch):
@@ -91,10 +114,19 @@ def test_export_writes_levels_and_a_medium_replay_that_builds(tmp_path, monkeypa
     monkeypatch.setattr(behaviour_training, "MEDIUM_CANDIDATES", 1)  # one medium candidate re-measured
     measured = iter([np.full(2, 120.0), np.full(2, 40.0)])  # expert, then the one medium candidate
     monkeypatch.setattr(behaviour_training, "_measure", lambda path, env_id, episodes: next(measured))
-    written = {p.relative_to(out / "Hopper-v5").as_posix()
-               for p in export_behaviours("Hopper-v5", run_dir, out, eval_episodes=2, random_episodes=2)}
-    assert written == {"random.json", "expert.pt", "expert.json", "medium.pt", "medium.json",
-                       "medium-replay/step100.pt", "medium-replay.json"}
+    written = {
+        p.relative_to(out / "Hopper-v5").as_posix()
+        for p in export_behaviours("Hopper-v5", run_dir, out, eval_episodes=2, random_episodes=2)
+    }
+    assert written == {
+        "random.json",
+        "expert.pt",
+        "expert.json",
+        "medium.pt",
+        "medium.json",
+        "medium-replay/step100.pt",
+        "medium-replay.json",
+    }
     medium = json.loads((out / "Hopper-v5/medium.json").read_text())
     assert medium["env_steps"] == 200 and medium["return_mean"] == 40.0 and medium["algorithm"] == "TQC (sbx-rl)"
     assert (out / "Hopper-v5/medium.pt").read_bytes() == (run_dir / "actors/step200.pt").read_bytes()
@@ -115,8 +147,11 @@ def test_medium_comes_from_the_runs_final_ascent(tmp_path, monkeypatch):
     steady = {100: 20.0, 200: 60.0, 300: 90.0, 400: 120.0, 500: 200.0}
     write_run(tmp_path / "steady", steady, best=500)
     runs = {"dip": returns, "steady": steady}  # fresh episodes measure what training did: <run>/actors/step<N>.pt
-    monkeypatch.setattr(behaviour_training, "_measure", lambda path, env_id, episodes:
-                        np.full(episodes, runs[path.parent.parent.name][int(path.stem[4:])]))
+    monkeypatch.setattr(
+        behaviour_training,
+        "_measure",
+        lambda path, env_id, episodes: np.full(episodes, runs[path.parent.parent.name][int(path.stem[4:])]),
+    )
     step, measured = select_medium(tmp_path / "dip", "Hopper-v5", 100.0, episodes=2, before_step=700)
     assert (step, measured.mean()) == (600, 105.0)  # not 100's 100.0: the run fell back below 2/3 of it after
     assert select_medium(tmp_path / "steady", "Hopper-v5", 66.0, episodes=2, before_step=500)[0] == 200
@@ -145,9 +180,18 @@ def test_tqc_training_resumes_and_exports_the_deterministic_actor(tmp_path):
 
     from fedora_tools.behaviour_training import BehaviourTrainingConfig, export_actor, read_state, train_behaviour
 
-    config = BehaviourTrainingConfig(env_id="Hopper-v5", total_steps=300, learning_starts=100, batch_size=32,
-                                     hidden_sizes=(16, 16), n_quantiles=5, eval_every=100, checkpoint_every=100,
-                                     eval_episodes=2, snapshot_every=100)
+    config = BehaviourTrainingConfig(
+        env_id="Hopper-v5",
+        total_steps=300,
+        learning_starts=100,
+        batch_size=32,
+        hidden_sizes=(16, 16),
+        n_quantiles=5,
+        eval_every=100,
+        checkpoint_every=100,
+        eval_episodes=2,
+        snapshot_every=100,
+    )
     run_dir, local_dir = tmp_path / "committed", tmp_path / "local"
     train_behaviour(config, run_dir, local_dir, progress=False)
     assert read_state(run_dir)["checkpoint_step"] == 300 and (local_dir / "buffer.npz").is_file()

@@ -95,10 +95,13 @@ RETURNS = st.lists(st.floats(min_value=-5000, max_value=5000), min_size=1, max_s
 
 @settings(max_examples=200, deadline=None)
 @given(RETURNS, RETURNS, st.floats(min_value=-5000, max_value=5000))
-def test_levels_are_the_best_policy_and_the_sampled_checkpoints_nearest_75_and_25_percent(deterministic, sampled,
-                                                                                           random_return):
-    records = [[{"step": 1000 * (i + 1), "return_mean": value} for i, value in enumerate(returns)]
-               for returns in (deterministic, sampled)]
+def test_levels_are_the_best_policy_and_the_sampled_checkpoints_nearest_75_and_25_percent(
+    deterministic, sampled, random_return
+):
+    records = [
+        [{"step": 1000 * (i + 1), "return_mean": value} for i, value in enumerate(returns)]
+        for returns in (deterministic, sampled)
+    ]
     best = max(deterministic)
     if best <= random_return:
         with pytest.raises(ValueError, match="not above random"):
@@ -140,12 +143,34 @@ def test_the_data_key_names_citylearn_the_district_data_and_the_behaviour_files(
 
 
 def test_a_tiny_citylearn_federation_runs_with_the_figures_every_task_writes(tmp_path):
-    sets = ["rounds=2", "local_epochs=1", "transitions_per_client=200", "client_mix={high: 1, low: 1}",
-            "hidden_sizes=32,32", "eval_episodes=1", "final_eval_episodes=1", "eval_every=1", "batch_size=64",
-            f"output_dir={tmp_path / 'runs'}", f"data_dir={tmp_path / 'data'}"]
-    process = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "configs/citylearn.yaml",
-                              *[a for item in sets for a in ("--set", item)]], cwd=REPO, capture_output=True,
-                             text=True, timeout=600, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    sets = [
+        "rounds=2",
+        "local_epochs=1",
+        "transitions_per_client=200",
+        "client_mix={high: 1, low: 1}",
+        "hidden_sizes=32,32",
+        "eval_episodes=1",
+        "final_eval_episodes=1",
+        "eval_every=1",
+        "batch_size=64",
+        f"output_dir={tmp_path / 'runs'}",
+        f"data_dir={tmp_path / 'data'}",
+    ]
+    process = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fedora_server.cli",
+            "run",
+            "configs/citylearn.yaml",
+            *[a for item in sets for a in ("--set", item)],
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     assert process.returncode == 0, process.stdout[-4000:] + process.stderr[-4000:]
     (run_dir,) = sorted((tmp_path / "runs").glob("*"))
     summary = json.loads((run_dir / "summary.json").read_text())

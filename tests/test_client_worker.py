@@ -29,9 +29,15 @@ def fit_task(tmp_path, saved_state: bytes | None = None, **config_changes) -> Fi
     path = tmp_path / "client_0.npz"
     if not path.is_file():
         save_npz(synthetic_dataset(200, SPEC.obs_dim, SPEC.action_dim), path)
-    config = {"experiment": to_json(experiment), "run-key": "0123456789abcdef", "obs-dim": SPEC.obs_dim,
-              "action-dim": SPEC.action_dim, "max-action": SPEC.max_action,
-              "actor-fingerprint": SPEC.actor_fingerprint(), "critic-fingerprint": SPEC.critic_fingerprint()}
+    config = {
+        "experiment": to_json(experiment),
+        "run-key": "0123456789abcdef",
+        "obs-dim": SPEC.obs_dim,
+        "action-dim": SPEC.action_dim,
+        "max-action": SPEC.max_action,
+        "actor-fingerprint": SPEC.actor_fingerprint(),
+        "critic-fingerprint": SPEC.critic_fingerprint(),
+    }
     config.update(config_changes)
     return FitTask("client-000", list(initial_vectors(SPEC, seed=3)), config, str(path), saved_state, 1, "cpu")
 
@@ -106,10 +112,19 @@ def test_a_killed_worker_is_replaced(tmp_path, supernode):
 
 def test_the_clientapp_imports_no_torch():
     """What every deployed ClientApp process pays before its fit: the learner is the worker's to import."""
-    probe = ("import sys, fedora_client.app; "
-             "print(sorted(m for m in ('torch', 'common.runs.config') if m in sys.modules))")
-    assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
-                          cwd=Path(__file__).resolve().parent.parent).stdout.strip() == "[]"
+    probe = (
+        "import sys, fedora_client.app; print(sorted(m for m in ('torch', 'common.runs.config') if m in sys.modules))"
+    )
+    assert (
+        subprocess.run(
+            [sys.executable, "-c", probe],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        ).stdout.strip()
+        == "[]"
+    )
 
 
 def test_a_worker_that_cannot_start_leaves_the_fit_to_this_process(tmp_path, supernode, monkeypatch):

@@ -28,9 +28,16 @@ CANNOT_RUN = 77  # compose-smoke.sh: no Docker engine can run here
 def test_compose_smoke_builds_the_image_and_federates_through_a_supernode_crash():
     # Its own process group, so a timeout can stop the script and its children: the script then stops
     # its compose project and dockerd (by pid) before it exits.
-    smoke = subprocess.Popen(["bash", str(REPO_ROOT / "docker" / "compose-smoke.sh")], cwd=REPO_ROOT,
-                             env={**os.environ, "PYTHON": sys.executable}, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+    smoke = subprocess.Popen(
+        ["bash", str(REPO_ROOT / "docker" / "compose-smoke.sh")],
+        cwd=REPO_ROOT,
+        env={**os.environ, "PYTHON": sys.executable},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+    )
     try:
         stdout, stderr = smoke.communicate(timeout=SMOKE_S)
     except subprocess.TimeoutExpired:
@@ -40,9 +47,15 @@ def test_compose_smoke_builds_the_image_and_federates_through_a_supernode_crash(
     result = subprocess.CompletedProcess(smoke.args, smoke.returncode, stdout, stderr)
     if result.returncode == CANNOT_RUN:
         pytest.skip(result.stderr.strip().splitlines()[-1])
-    assert result.returncode == 0, (f"compose-smoke.sh exited {result.returncode}:\n"
-                                    f"{result.stdout[-6000:]}\n{result.stderr[-6000:]}")
-    for step in ("image check: no .git", "insecure run finished", "named as dropped in round 2",
-                 "restarted by Docker", "took part again", "passed"):
+    assert result.returncode == 0, (
+        f"compose-smoke.sh exited {result.returncode}:\n{result.stdout[-6000:]}\n{result.stderr[-6000:]}"
+    )
+    for step in (
+        "image check: no .git",
+        "insecure run finished",
+        "named as dropped in round 2",
+        "restarted by Docker",
+        "took part again",
+        "passed",
+    ):
         assert step in result.stdout, f"compose-smoke.sh passed without '{step}':\n{result.stdout}"
-

@@ -23,9 +23,14 @@ def test_fedora_preset_turns_every_component_on():
     assert config.federated_proximal == 1.0 and config.previous_proximal == 1.0 and config.local_decay
 
 
-@pytest.mark.parametrize("algorithm, critic, weighting, proximal", [
-    ("fed-a", False, "dataset-size", 0.0), ("fed-ac", True, "dataset-size", 0.0),
-    ("fed-ac-prox", True, "dataset-size", 0.25)])
+@pytest.mark.parametrize(
+    "algorithm, critic, weighting, proximal",
+    [
+        ("fed-a", False, "dataset-size", 0.0),
+        ("fed-ac", True, "dataset-size", 0.0),
+        ("fed-ac-prox", True, "dataset-size", 0.25),
+    ],
+)
 def test_baseline_presets(algorithm, critic, weighting, proximal):
     config = load_config(None, [f"algorithm={algorithm}", "fedprox_mu=0.25"])
     assert config.federate_critic is critic and config.weighting == weighting
@@ -55,10 +60,17 @@ def test_unknown_key_lists_the_valid_ones(tmp_path):
         load_config(None, ["nope=1"])
 
 
-@pytest.mark.parametrize("override, field", [("rounds=two", "rounds"), ("rounds=0", "rounds"),
-                                              ("algorithm=fedavg", "algorithm"), ("decay_rate=1.5", "decay_rate"),
-                                              ("clients_per_round=99", "clients_per_round"),
-                                              ("optimistic_critic=maybe", "optimistic_critic")])
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("rounds=two", "rounds"),
+        ("rounds=0", "rounds"),
+        ("algorithm=fedavg", "algorithm"),
+        ("decay_rate=1.5", "decay_rate"),
+        ("clients_per_round=99", "clients_per_round"),
+        ("optimistic_critic=maybe", "optimistic_critic"),
+    ],
+)
 def test_bad_values_name_the_field(override, field):
     with pytest.raises(ConfigError, match=f"field '{field}'"):
         load_config(None, [override])
@@ -101,8 +113,13 @@ def test_run_config_keys_override_the_config_file_like_set(tmp_path):
 
     config_file = tmp_path / "c.yaml"
     config_file.write_text("task: pendulum\nclient_mix: {expert: 2}\nrounds: 30\nseed: 4\n")
-    run_config = {**RUN_CONFIG_DEFAULTS, "config-file": str(config_file), "rounds": 2, "hidden-sizes": "32,32",
-                  "value-guard": True}
+    run_config = {
+        **RUN_CONFIG_DEFAULTS,
+        "config-file": str(config_file),
+        "rounds": 2,
+        "hidden-sizes": "32,32",
+        "value-guard": True,
+    }
     config = experiment_from_run_config(run_config)
     assert (config.rounds, config.seed, config.hidden_sizes, config.value_guard) == (2, 4, (32, 32), True)
     assert config.task == "pendulum"  # a key left at its default keeps the file's value

@@ -31,14 +31,17 @@ def test_round_trip(tmp_path):
     assert list(tmp_path.iterdir()) == [tmp_path / "d.npz"]  # no temporary file left behind
 
 
-@pytest.mark.parametrize("changes, field, message", [
-    ({"rewards": None}, "rewards", "missing field"),
-    ({"actions": np.zeros((19, 1), np.float32)}, "actions", "has 19 rows"),
-    ({"observations": np.zeros(20, np.float32)}, "observations", "expected 2 dimension"),
-    ({"terminals": np.full(20, np.nan, np.float32)}, "terminals", "NaN or Inf"),
-    ({"next_observations": np.full((20, 3), np.inf, np.float32)}, "next_observations", "NaN or Inf"),
-    ({"next_observations": np.zeros((20, 4), np.float32)}, "next_observations", "has width 4"),
-])
+@pytest.mark.parametrize(
+    "changes, field, message",
+    [
+        ({"rewards": None}, "rewards", "missing field"),
+        ({"actions": np.zeros((19, 1), np.float32)}, "actions", "has 19 rows"),
+        ({"observations": np.zeros(20, np.float32)}, "observations", "expected 2 dimension"),
+        ({"terminals": np.full(20, np.nan, np.float32)}, "terminals", "NaN or Inf"),
+        ({"next_observations": np.full((20, 3), np.inf, np.float32)}, "next_observations", "NaN or Inf"),
+        ({"next_observations": np.zeros((20, 4), np.float32)}, "next_observations", "has width 4"),
+    ],
+)
 def test_bad_dataset_names_the_file_and_field(tmp_path, changes, field, message):
     path = write(tmp_path / "client.npz", **changes)
     with pytest.raises(DatasetError) as error:
@@ -57,8 +60,9 @@ def test_corrupt_and_missing_files(tmp_path):
 
 def test_width_mismatch_with_the_federated_model(tmp_path):
     dataset = synthetic_dataset(10, 3, 1)
-    with pytest.raises(DatasetError,
-                       match=r"site.npz: field 'observations' has width 3, the federated model expects 11"):
+    with pytest.raises(
+        DatasetError, match=r"site.npz: field 'observations' has width 3, the federated model expects 11"
+    ):
         check_matches_model(dataset, 11, 1, "site.npz")
     with pytest.raises(DatasetError, match=r"field 'actions' has width 1, the federated model expects 3"):
         check_matches_model(dataset, 3, 3, "site.npz")

@@ -75,6 +75,7 @@ def broken_links(source: Path, text: str, root: Path) -> list[str]:
 
 # --- the checker itself: it must be able to fail ---
 
+
 def test_the_slug_follows_githubs_rules():
     assert slug("Fig. 1, Hopper (reduced)") == "fig-1-hopper-reduced"
     assert slug("The local update: `fedora bench`") == "the-local-update-fedora-bench"
@@ -111,6 +112,7 @@ def test_the_checker_flags_a_missing_file_and_a_missing_heading(tmp_path):
 
 
 # --- the project's documents ---
+
 
 def test_every_relative_link_in_the_readme_and_docs_resolves():
     assert DOCS, "docs/*.md exist"

@@ -44,8 +44,9 @@ def test_simulation_runtime_runs_a_tiny_federation(tmp_path, algorithm):
     # the console: one line per evaluated round and the summary; Flower's and Ray's own lines in the log file
     for flower_line in ("configure_fit", "aggregate_fit", "[ROUND", "FutureWarning", "options."):
         assert flower_line not in process.stdout + process.stderr, flower_line
-    assert [line for line in process.stdout.splitlines() if line.startswith("round ")] == \
-        [line for line in process.stdout.splitlines() if line.startswith("round   2/2")]
+    assert [line for line in process.stdout.splitlines() if line.startswith("round ")] == [
+        line for line in process.stdout.splitlines() if line.startswith("round   2/2")
+    ]
     assert "configure_fit" in (run_dir / "logs" / "flower.log").read_text()
     assert summary["algorithm"] == algorithm
     no_flower_process_left(run_dir)
@@ -95,8 +96,13 @@ def test_a_resumed_batched_run_continues_every_client_exactly(tmp_path):
     config_file = interrupted / "config.yaml"
     config_file.write_text(config_file.read_text().replace("rounds: 2", "rounds: 3"))
     (interrupted / "summary.json").unlink()  # as if killed after round 2 of 3
-    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(interrupted)], cwd=REPO,
-                             capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(interrupted)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"resuming {interrupted} after round 2" in resumed.stdout
 
@@ -116,8 +122,13 @@ def test_offline_baselines_run_without_federation(tmp_path, algorithm):
 
 
 def test_bad_config_gives_one_clear_line(tmp_path):
-    process = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--set", "roundz=3"], cwd=REPO,
-                             capture_output=True, text=True, timeout=60)
+    process = subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", "run", "--set", "roundz=3"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert process.returncode == 2
     assert process.stderr.strip().startswith("fedora: --set: unknown field(s) roundz; valid fields:")
     assert "Traceback" not in process.stderr
@@ -127,9 +138,18 @@ def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path
     """configs/hopper-expert-medium.yaml end to end, shrunk: the partition is built on first use from the
     committed Hopper expert and medium policies (Minari level datasets in $MINARI_DATASETS_PATH)."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    process, run_dir = run_fedora(tmp_path, "hopper-expert-medium", "--set", "rounds=1",
-                                  "--set", "task=hopper", "--set", "client_mix={expert: 1, medium: 1}",
-                                  "--set", "eval_every=1")
+    process, run_dir = run_fedora(
+        tmp_path,
+        "hopper-expert-medium",
+        "--set",
+        "rounds=1",
+        "--set",
+        "task=hopper",
+        "--set",
+        "client_mix={expert: 1, medium: 1}",
+        "--set",
+        "eval_every=1",
+    )
     summary = check_run_dir(run_dir, rounds=1)
     assert summary["task"] == "hopper" and "normalized score" in process.stdout
     manifest = json.loads((next((tmp_path / "data" / "hopper").glob("*")) / "manifest.json").read_text())
@@ -152,18 +172,39 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
     config = load_config(None, [*TINY, f"data_dir={tmp_path / 'data'}"])
     partition = ensure_partition(config, progress=lambda _: None)
     flwr_home = tmp_path / ".flwr"
-    keys = {"task": "'pendulum'", "rounds": "2", "local-epochs": "1", "transitions-per-client": "300",
-            "client-mix": "'{expert: 1, random: 1}'", "hidden-sizes": "'32,32'", "batch-size": "64",
-            "eval-episodes": "2", "final-eval-episodes": "2", "data-dir": f"'{tmp_path / 'data'}'",
-            "output-dir": f"'{tmp_path / 'runs'}'"}
+    keys = {
+        "task": "'pendulum'",
+        "rounds": "2",
+        "local-epochs": "1",
+        "transitions-per-client": "300",
+        "client-mix": "'{expert: 1, random: 1}'",
+        "hidden-sizes": "'32,32'",
+        "batch-size": "64",
+        "eval-episodes": "2",
+        "final-eval-episodes": "2",
+        "data-dir": f"'{tmp_path / 'data'}'",
+        "output-dir": f"'{tmp_path / 'runs'}'",
+    }
     group = ProcessGroup(tmp_path, env_marker=f"FLWR_HOME={flwr_home}")
     try:
         with superlink(group, flwr_home, simulation=True, host=host_settings(config, partition)) as (federation, _):
             write_connection(federation)
-            submit = subprocess.run([str(Path(sys.executable).parent / "flwr"), "run", str(REPO), "fedora",
-                                     "--run-config", " ".join(f"{k}={v}" for k, v in keys.items()),
-                                     "--federation-config", " ".join(simulation_config(config.num_clients, 1))],
-                                    capture_output=True, text=True, timeout=120, env=federation.env)
+            submit = subprocess.run(
+                [
+                    str(Path(sys.executable).parent / "flwr"),
+                    "run",
+                    str(REPO),
+                    "fedora",
+                    "--run-config",
+                    " ".join(f"{k}={v}" for k, v in keys.items()),
+                    "--federation-config",
+                    " ".join(simulation_config(config.num_clients, 1)),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=120,
+                env=federation.env,
+            )
             assert submit.returncode == 0, submit.stdout[-2000:] + submit.stderr[-2000:]
             deadline = time.monotonic() + 240
             while not list((tmp_path / "runs").glob("*/summary.json")) and time.monotonic() < deadline:

@@ -26,6 +26,7 @@ FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinit
 
 # --- reward-based weightings (appendix Fig. 16) ---
 
+
 def test_reward_average_and_normalized_weights_follow_the_appendix():
     rewards = [3.6, 3.11, 3.6, 3.11]  # the appendix's expert and medium mean rewards: nearly uniform
     average = client_weights([0.0] * 4, [5000] * 4, 0.1, "reward-average", mean_rewards=rewards)
@@ -55,6 +56,7 @@ def test_reward_weightings_are_fedora_with_only_the_weights_changed():
 
 # --- return-weighted rebalancing (appendix Fig. 15) ---
 
+
 def episodes_dataset(returns_and_lengths: list[tuple[float, int]]) -> TransitionDataset:
     rewards, terminals = [], []
     for episode_return, length in returns_and_lengths:
@@ -62,8 +64,14 @@ def episodes_dataset(returns_and_lengths: list[tuple[float, int]]) -> Transition
         terminals += [0.0] * (length - 1) + [1.0]
     n = len(rewards)
     zeros = np.zeros((n, 2), dtype=np.float32)
-    return TransitionDataset(zeros, zeros[:, :1], np.array(rewards, dtype=np.float32), zeros,
-                             np.array(terminals, dtype=np.float32), np.zeros(n, dtype=np.float32))
+    return TransitionDataset(
+        zeros,
+        zeros[:, :1],
+        np.array(rewards, dtype=np.float32),
+        zeros,
+        np.array(terminals, dtype=np.float32),
+        np.zeros(n, dtype=np.float32),
+    )
 
 
 def test_rebalancing_leans_to_the_better_episodes_and_keeps_every_transition():
@@ -95,6 +103,7 @@ def test_offline_baselines_take_their_own_budget_or_a_clients_k():
 
 # --- experiment files ---
 
+
 def write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
@@ -112,16 +121,25 @@ def test_every_packaged_experiment_plans_into_valid_configs(tmp_path):
 
 
 def test_a_field_is_set_by_base_then_set_then_cell_then_grid_then_the_command_line(tmp_path):
-    experiment = load_experiment(write(tmp_path / "e.yaml", """
+    experiment = load_experiment(
+        write(
+            tmp_path / "e.yaml",
+            """
 name: order
 base: pendulum
 set: {rounds: 7, local_epochs: 3, decay_rate: 0.9}
 cells: [{name: fast, set: {local_epochs: 2, tau: 0.01}}, {name: slow, set: {}}]
 grid: {algorithm: [fedora, fed-a], tau: [0.02], seed: [4, 5]}
-"""))
+""",
+        )
+    )
     runs = plan_runs(experiment, tmp_path / "out", overrides=["decay_rate=0.5"])
-    assert [(run.cell, run.seed) for run in runs[:4]] == [("fast fedora tau=0.02", 4), ("fast fed-a tau=0.02", 4),
-                                                          ("slow fedora tau=0.02", 4), ("slow fed-a tau=0.02", 4)]
+    assert [(run.cell, run.seed) for run in runs[:4]] == [
+        ("fast fedora tau=0.02", 4),
+        ("fast fed-a tau=0.02", 4),
+        ("slow fedora tau=0.02", 4),
+        ("slow fed-a tau=0.02", 4),
+    ]
     first = runs[0].config
     assert (first.rounds, first.local_epochs, first.tau, first.decay_rate) == (7, 2, 0.02, 0.5)
     assert first.transitions_per_client == 2000 and first.task == "pendulum"  # from the base config
@@ -134,14 +152,17 @@ grid: {algorithm: [fedora, fed-a], tau: [0.02], seed: [4, 5]}
         plan_runs(experiment, tmp_path / "o", only=["nope"])
 
 
-@pytest.mark.parametrize("text, message", [
-    ("name: x\nbogus: 1\n", "unknown key\\(s\\) bogus"),
-    ("name: x\ngrid: {algorithm: fedora}\n", "grid field 'algorithm' = 'fedora'; expected a non-empty list"),
-    ("name: x\ngrid: {rounds_: [1]}\n", "unknown field\\(s\\) rounds_"),
-    ("name: x y\n", "key 'name'"),
-    ("name: x\ncells: [{name: a, set: {}}, {name: a}]\n", "repeated names \\['a'\\]"),
-    ("name: x\ngrid: {algorithm: [fedora, nope]}\n", "field 'algorithm' = 'nope'"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("name: x\nbogus: 1\n", "unknown key\\(s\\) bogus"),
+        ("name: x\ngrid: {algorithm: fedora}\n", "grid field 'algorithm' = 'fedora'; expected a non-empty list"),
+        ("name: x\ngrid: {rounds_: [1]}\n", "unknown field\\(s\\) rounds_"),
+        ("name: x y\n", "key 'name'"),
+        ("name: x\ncells: [{name: a, set: {}}, {name: a}]\n", "repeated names \\['a'\\]"),
+        ("name: x\ngrid: {algorithm: [fedora, nope]}\n", "field 'algorithm' = 'nope'"),
+    ],
+)
 def test_a_bad_experiment_file_is_one_error_naming_the_file_and_key(tmp_path, text, message):
     path = write(tmp_path / "bad.yaml", text)
     with pytest.raises(ConfigError, match=message) as error:
@@ -160,6 +181,7 @@ def test_a_run_directory_made_with_other_settings_is_refused_naming_the_fields(t
 
 
 # --- results ---
+
 
 def test_scores_over_seeds_and_their_iqm_interval():
     summary = stats({0: 10.0, 1: 20.0, 2: 30.0, 3: 100.0})
@@ -183,8 +205,9 @@ note: a tiny grid
 
 
 def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True, timeout=600
+    )
 
 
 def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
@@ -221,8 +244,14 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     assert "9 already done, 1 to run" in again.stdout and "[1/1] td3bc-rb, seed 1" in again.stdout
 
     report_out = tmp_path / "report"
-    made = fedora("report", str(out / "runs" / "individual__seed0"), str(out / "runs" / "individual__seed1"),
-                  "--out", str(report_out), env=env)
+    made = fedora(
+        "report",
+        str(out / "runs" / "individual__seed0"),
+        str(out / "runs" / "individual__seed1"),
+        "--out",
+        str(report_out),
+        env=env,
+    )
     assert made.returncode == 0, made.stderr
     assert json.loads((report_out / "results.json").read_text())["cells"][0]["seeds"] == [0, 1]
     assert results_table(json.loads((report_out / "results.json").read_text())["cells"]) in made.stdout
@@ -234,16 +263,21 @@ def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make
     assert blocks, "the README shows results through `fedora report --readme README.md` blocks"
     for block in blocks:
         results = json.loads((root / block["dir"] / "results.json").read_text())
-        assert block["body"] == readme_block(results), \
+        assert block["body"] == readme_block(results), (
             f"README block {block['dir']}: run `fedora report ... --readme README.md`"
-
+        )
 
 
 def test_an_experiment_can_run_its_cells_through_flower(tmp_path):
     env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
-    file = write(tmp_path / "flower.yaml", TINY.replace("name: tiny", "name: through-flower").replace(
-        "client_mix: {expert: 1, degraded: 1}}", "client_mix: {expert: 1, degraded: 1}, engine: flower, rounds: 1}")
-        .replace("[fedora-rc, td3bc-rb, individual, cql, iql], seed: [0, 1]", "[fedora], seed: [3]"))
+    file = write(
+        tmp_path / "flower.yaml",
+        TINY.replace("name: tiny", "name: through-flower")
+        .replace(
+            "client_mix: {expert: 1, degraded: 1}}", "client_mix: {expert: 1, degraded: 1}, engine: flower, rounds: 1}"
+        )
+        .replace("[fedora-rc, td3bc-rb, individual, cql, iql], seed: [0, 1]", "[fedora], seed: [3]"),
+    )
     done = fedora("experiment", str(file), "--out", str(tmp_path / "out"), env=env)
     assert done.returncode == 0, done.stderr
     run_dir = tmp_path / "out" / "runs" / "fedora__seed3"

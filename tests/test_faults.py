@@ -38,10 +38,23 @@ DEADLINE_S = 240
 
 
 def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
-    return load_config(None, ["task=pendulum", f"rounds={rounds}", "local_epochs=1", "transitions_per_client=300",
-                              f"client_mix={{expert: {clients - 1}, random: 1}}", "hidden_sizes=32,32",
-                              "batch_size=64", "eval_episodes=1", "final_eval_episodes=1", "round_timeout_s=45",
-                              f"data_dir={tmp_path / 'data'}", f"output_dir={tmp_path / 'runs'}"])
+    return load_config(
+        None,
+        [
+            "task=pendulum",
+            f"rounds={rounds}",
+            "local_epochs=1",
+            "transitions_per_client=300",
+            f"client_mix={{expert: {clients - 1}, random: 1}}",
+            "hidden_sizes=32,32",
+            "batch_size=64",
+            "eval_episodes=1",
+            "final_eval_episodes=1",
+            "round_timeout_s=45",
+            f"data_dir={tmp_path / 'data'}",
+            f"output_dir={tmp_path / 'runs'}",
+        ],
+    )
 
 
 def metrics(run_dir: Path) -> list[dict]:
@@ -68,12 +81,16 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     try:
         with superlink(group, run_dir / ".flwr", simulation=False) as (federation, _):
             write_connection(federation)
-            nodes = [start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
-                     for i in range(config.num_clients)]
+            nodes = [
+                start_supernode(group, federation, i, node_config_for(config, partition, i, state_dir))
+                for i in range(config.num_clients)
+            ]
             app = write_flower_app(federation.flwr_home)
-            runner = group.start("flwr-run", flwr_run_command(app, {"config-file": str(config_file),
-                                                                    "run-dir": str(run_dir)}),
-                                 flower_env(federation.flwr_home))
+            runner = group.start(
+                "flwr-run",
+                flwr_run_command(app, {"config-file": str(config_file), "run-dir": str(run_dir)}),
+                flower_env(federation.flwr_home),
+            )
             wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
             group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
             killed_after = len(metrics(run_dir))
@@ -90,7 +107,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     lost_rounds = [r for r in rows if "client-002" in r["dropped_clients"]]
     assert lost_rounds, "the lost client must be visible in metrics.csv"
     assert all(int(r["clients_used"]) == 2 for r in lost_rounds)
-    rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1:] if r.get("local_decay/client-002")]
+    rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1 :] if r.get("local_decay/client-002")]
     assert rejoined, "client-002 must take part again after its restart"
     final_state = torch.load(state_dir / run_key / "client-002.pt", weights_only=True)
     # It resumed from its own disk: its round counter continued instead of starting over.
@@ -103,14 +120,16 @@ def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tm
     ensure_partition(config, progress=lambda _: None)
     yaml_path = write_resolved_config(tmp_path, config)
     command = [sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path), "--processes"]
-    first = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    first = subprocess.Popen(
+        command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1")
+    )
     try:
         wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
         run_dir = next((tmp_path / "runs").glob("*"))
         wait_until(lambda: len(metrics(run_dir)) >= 2, DEADLINE_S, "round 2")
-        serverapps = [pid for pid in descendants(first.pid)
-                      if b"flwr-serverapp" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        serverapps = [
+            pid for pid in descendants(first.pid) if b"flwr-serverapp" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        ]
         assert serverapps, "the ServerApp runs as its own process"
         os.kill(serverapps[0], signal.SIGKILL)
         first.wait(timeout=120)  # the launcher notices and stops everything else it started
@@ -121,9 +140,13 @@ def test_a_killed_server_resumes_from_its_checkpoint_without_repeating_rounds(tm
     completed = int(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)["round"])
     assert 2 <= completed < 5 and not (run_dir / "summary.json").exists()
     started = time.monotonic()
-    resumed = subprocess.run([sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(run_dir),
-                              "--processes"],
-                             cwd=REPO, capture_output=True, text=True, timeout=DEADLINE_S)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", "run", "--resume", str(run_dir), "--processes"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE_S,
+    )
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"resuming {run_dir} after round {completed}" in resumed.stdout
     rounds = [int(r["round"]) for r in metrics(run_dir)]
@@ -139,8 +162,13 @@ def a_long_federation(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Path]]
     config = tiny_config(tmp_path, rounds=200, clients=2)
     ensure_partition(config, progress=lambda _: None)
     yaml_path = write_resolved_config(tmp_path, config)
-    fedora = subprocess.Popen([sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path)], cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    fedora = subprocess.Popen(
+        [sys.executable, "-m", "fedora_server.cli", "run", str(yaml_path)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         wait_until(lambda: len(list((tmp_path / "runs").glob("*"))) == 1, 60, "the run directory")
         run_dir = next((tmp_path / "runs").glob("*"))
@@ -171,10 +199,16 @@ def test_the_local_superlink_speaks_only_tls_with_a_ca_only_its_user_can_read(tm
 
         def list_runs(home: Path, connection: str) -> subprocess.CompletedProcess:
             home.mkdir()
-            (home / "config.toml").write_text(f'[superlink]\ndefault = "probe"\n\n[superlink.probe]\n'
-                                              f'address = "{address}"\n{connection}\n')
-            return subprocess.run([str(Path(sys.executable).parent / "flwr"), "ls"], capture_output=True, text=True,
-                                  timeout=60, env=dict(os.environ, FLWR_HOME=str(home)))
+            (home / "config.toml").write_text(
+                f'[superlink]\ndefault = "probe"\n\n[superlink.probe]\naddress = "{address}"\n{connection}\n'
+            )
+            return subprocess.run(
+                [str(Path(sys.executable).parent / "flwr"), "ls"],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                env=dict(os.environ, FLWR_HOME=str(home)),
+            )
 
         assert list_runs(tmp_path / "insecure", "insecure = true").returncode != 0
         assert list_runs(tmp_path / "with-ca", f'root-certificates = "{tls / "ca.crt"}"').returncode == 0

@@ -23,11 +23,11 @@ SPEC = ModelSpec(obs_dim=4, action_dim=2, max_action=2.0, hidden_sizes=(16, 16))
 
 def make_learner(algorithm: str = "fedora", size: int = 300, **overrides) -> LocalLearner:
     config = resolve(dataclasses.replace(ExperimentConfig(algorithm=algorithm), **overrides))
-    return LocalLearner(SPEC, objective(config), synthetic_dataset(size, 4, 2), 3e-4, 3e-4,
-                        torch.device("cpu"), seed=0)
+    return LocalLearner(SPEC, objective(config), synthetic_dataset(size, 4, 2), 3e-4, 3e-4, torch.device("cpu"), seed=0)
 
 
 # --- server weights ---
+
 
 def test_weights_are_stable_at_huge_policy_values():
     weights = client_weights([1e6, 1e6 - 1.0, -1e6], [5000, 5000, 5000], temperature=0.1)
@@ -71,6 +71,7 @@ def test_weighted_average_of_packed_vectors():
 
 # --- packing ---
 
+
 def test_packing_round_trip_is_exact():
     actor = SPEC.actor()
     vector = pack(actor)
@@ -99,6 +100,7 @@ def test_packing_rejects_wrong_length_and_fingerprint():
 
 
 # --- the local update ---
+
 
 def test_optimistic_target_takes_the_larger_of_local_and_federated_critic():
     learner = make_learner()
@@ -168,8 +170,11 @@ def test_actor_loss_is_decay_times_td3bc_plus_the_two_proximal_terms():
         pi = learner.actor(s)
         q = learner.critic.q1(s, pi)
         lam = 2.5 / q.abs().mean()
-        expected = (0.5 * (-lam * q.mean() + ((pi - a) ** 2).mean())
-                    + 0.7 * ((pi - federated) ** 2).mean() + 0.3 * ((pi - previous) ** 2).mean())
+        expected = (
+            0.5 * (-lam * q.mean() + ((pi - a) ** 2).mean())
+            + 0.7 * ((pi - federated) ** 2).mean()
+            + 0.3 * ((pi - previous) ** 2).mean()
+        )
     torch.testing.assert_close(loss.detach(), expected)
     torch.testing.assert_close(bc.detach(), ((pi - a) ** 2).mean())
 
@@ -251,6 +256,7 @@ def test_local_steps_follow_epochs_times_batches():
 
 
 # --- the optional trust guard ---
+
 
 def test_weight_cap_redistributes_the_excess():
     capped = cap_weights(np.array([0.9, 0.05, 0.05]), cap=0.5)

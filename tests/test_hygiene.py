@@ -43,5 +43,7 @@ def test_the_check_finds_an_import_of_a_test_module(tmp_path):
     (tmp_path / "test_a.py").write_text("from tests.test_b import helper\nimport test_b\nfrom tests import test_b\n")
     (tmp_path / "test_b.py").write_text("from tests.cli_runs import run_fedora\nimport json\n")
     assert imports_of_test_modules(tmp_path) == [
-        "test_a.py:1 imports tests.test_b", "test_a.py:2 imports test_b", "test_a.py:3 imports tests.test_b",
+        "test_a.py:1 imports tests.test_b",
+        "test_a.py:2 imports test_b",
+        "test_a.py:3 imports tests.test_b",
     ]

@@ -34,8 +34,15 @@ def installed(tmp_path_factory) -> Path:
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     # --no-compile: byte-compiling every installed module (torch's thousands) took half the install here
     # (138 -> 68 s); Python compiles what the tests import, on import.
-    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-           "--no-compile"]
+    pip = [
+        str(venv / "bin" / "python"),
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--disable-pip-version-check",
+        "--no-compile",
+    ]
     for target in (TORCH, str(source)):
         step = subprocess.run([*pip, target], capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
         assert step.returncode == 0, f"pip install {target} failed:\n{step.stdout[-3000:]}\n{step.stderr[-3000:]}"
@@ -46,15 +53,34 @@ def installed(tmp_path_factory) -> Path:
 def run(venv: Path, cwd: Path, *arguments: str, timeout: int = 600) -> subprocess.CompletedProcess:
     env = {key: value for key, value in os.environ.items() if key not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env.update(FEDORA_DATA_DIR=str(cwd / "data"), PATH=f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}")
-    return subprocess.run([str(venv / "bin" / "fedora"), *arguments], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [str(venv / "bin" / "fedora"), *arguments], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_installed_package_runs_a_federation_from_an_empty_directory(installed, tmp_path):
-    process = run(installed, tmp_path, "run", "pendulum", "--set", "rounds=1", "--set", "local_epochs=1",
-                  "--set", "transitions_per_client=300", "--set", "client_mix={expert: 1, random: 1}",
-                  "--set", "hidden_sizes=16,16", "--set", "batch_size=64", "--set", "eval_episodes=1",
-                  "--set", "final_eval_episodes=1")
+    process = run(
+        installed,
+        tmp_path,
+        "run",
+        "pendulum",
+        "--set",
+        "rounds=1",
+        "--set",
+        "local_epochs=1",
+        "--set",
+        "transitions_per_client=300",
+        "--set",
+        "client_mix={expert: 1, random: 1}",
+        "--set",
+        "hidden_sizes=16,16",
+        "--set",
+        "batch_size=64",
+        "--set",
+        "eval_episodes=1",
+        "--set",
+        "final_eval_episodes=1",
+    )
     assert process.returncode == 0, process.stdout[-3000:] + process.stderr[-3000:]
     (run_dir,) = (tmp_path / "runs").iterdir()
     summary = json.loads((run_dir / "summary.json").read_text())

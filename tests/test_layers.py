@@ -53,8 +53,10 @@ def test_common_imports_only_downward_and_never_flower():
 
 
 def test_common_has_no_import_cycle():
-    graph = {module: {imported for imported, _ in imported_modules(tree) if imported.startswith("common")}
-             for module, tree in modules().items()}
+    graph = {
+        module: {imported for imported, _ in imported_modules(tree) if imported.startswith("common")}
+        for module, tree in modules().items()
+    }
 
     def visit(module: str, path: tuple[str, ...]) -> None:
         for imported in graph.get(module, ()):

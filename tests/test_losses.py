@@ -44,14 +44,24 @@ def test_critic_target_over_clients_is_each_clients_target(shape, optimistic, se
         def q(s, a):
             x = torch.cat([s, a], -1)
             return (x @ (heads if c is None else heads[c]).transpose(-1, -2)).transpose(-1, -2) + shift
+
         return q
 
     together = critic_target(goal, 1.0, r, s2, done, noise, policy(None), twins(None, 0.0), twins(None, 0.3))
     for c in range(clients):
         alone = critic_target(goal, 1.0, r[c], s2[c], done[c], noise[c], policy(c), twins(c, 0.0), twins(c, 0.3))
         torch.testing.assert_close(together[c], alone)
-    plain = critic_target(dataclasses.replace(goal, optimistic_critic=False), 1.0, r, s2, done, noise, policy(None),
-                          twins(None, 0.0), twins(None, 0.3))
+    plain = critic_target(
+        dataclasses.replace(goal, optimistic_critic=False),
+        1.0,
+        r,
+        s2,
+        done,
+        noise,
+        policy(None),
+        twins(None, 0.0),
+        twins(None, 0.3),
+    )
     assert bool(torch.all(together >= plain - 1e-6))  # optimism never lowers the target
 
 
@@ -68,8 +78,9 @@ def test_actor_and_critic_losses_over_clients_are_each_clients_losses(shape, fed
     twin_q, target = random(clients, 2, batch, seed=seed + 5), random(clients, batch, seed=seed + 6)
     critic = critic_loss(twin_q, target)
     for c in range(clients):
-        alone, alone_bc = actor_loss(goal, pi[c], q[c], a[c], float(decay[c]), fed[c],
-                                     prev[c] if has_previous[c] else None)
+        alone, alone_bc = actor_loss(
+            goal, pi[c], q[c], a[c], float(decay[c]), fed[c], prev[c] if has_previous[c] else None
+        )
         torch.testing.assert_close(losses[c], alone)
         torch.testing.assert_close(bc[c], alone_bc)
         torch.testing.assert_close(critic[c], critic_loss(twin_q[c], target[c]))
@@ -81,8 +92,11 @@ def test_actor_loss_is_the_papers_formula():
     goal = dataclasses.replace(FEDORA, federated_proximal=0.7, previous_proximal=0.3, td3bc_alpha=2.5)
     loss, bc = actor_loss(goal, pi, q, a, 0.5, fed, prev)
     lam = 2.5 / q.abs().mean()
-    expected = 0.5 * (-lam * q.mean() + ((pi - a) ** 2).mean()) + 0.7 * ((pi - fed) ** 2).mean() \
+    expected = (
+        0.5 * (-lam * q.mean() + ((pi - a) ** 2).mean())
+        + 0.7 * ((pi - fed) ** 2).mean()
         + 0.3 * ((pi - prev) ** 2).mean()
+    )
     torch.testing.assert_close(loss, expected)
     torch.testing.assert_close(bc, ((pi - a) ** 2).mean())
 
@@ -93,8 +107,10 @@ def test_policy_value_leaves_padding_rows_out():
     assert float(policy_value(q1[1])) == 4.0
 
 
-@pytest.mark.parametrize(("local_decay", "federated", "local", "expected"),
-                         [(True, 1.0, 0.5, 0.9), (True, 0.5, 0.5, 0.9), (True, 0.4, 0.5, 1.0), (False, 1.0, 0.5, 1.0)])
+@pytest.mark.parametrize(
+    ("local_decay", "federated", "local", "expected"),
+    [(True, 1.0, 0.5, 0.9), (True, 0.5, 0.5, 0.9), (True, 0.4, 0.5, 1.0), (False, 1.0, 0.5, 1.0)],
+)
 def test_decay_only_when_the_federated_policy_looks_at_least_as_good(local_decay, federated, local, expected):
     goal: LocalObjective = dataclasses.replace(FEDORA, local_decay=local_decay, decay_rate=0.9)
     assert decayed(goal, 1.0, federated, local) == pytest.approx(expected)

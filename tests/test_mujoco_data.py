@@ -580,8 +580,9 @@ def test_data_commands_nest_under_data():
 def test_cli_build_in_a_subprocess_then_inspect(tmp_path, capsys):
     out, minari = str(tmp_path / "part"), str(tmp_path / "minari")
     command = ["build", "Hopper-v5", "--spec", "random=2", "--size", "100", "--out", out, "--datasets-dir", minari]
-    subprocess.run([sys.executable, "-m", "fedora_server.cli", "data", *command, "--no-progress"], cwd=tmp_path,
-                   check=True)
+    subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", "data", *command, "--no-progress"], cwd=tmp_path, check=True
+    )
     assert read_partition_manifest(tmp_path / "part")["spec"] == {"random": 2}
     assert fedora_main(["data", "inspect", str(tmp_path / "part" / "client_000.npz")]) == 0
     shown = capsys.readouterr().out
@@ -595,5 +596,6 @@ def test_the_pinned_simulator_is_the_one_the_committed_references_were_measured_
     for manifest_path in BEHAVIOURS_DIR.glob("*/*.json"):
         measured = json.loads(manifest_path.read_text()).get("measured_with") or {}
         if "mujoco" in measured:
-            assert (measured["mujoco"], measured["gymnasium"]) == (mujoco.__version__, gymnasium.__version__), \
+            assert (measured["mujoco"], measured["gymnasium"]) == (mujoco.__version__, gymnasium.__version__), (
                 manifest_path
+            )

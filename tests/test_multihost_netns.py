@@ -36,11 +36,23 @@ READY_S = 90  # a SuperLink up and its keys registered
 NODES_ONLINE_S = 60
 ROGUE_REFUSED_S = 60
 RUN_FINISHED_S = 150
-TINY_RUN = ["task=pendulum", "rounds=2", "local_epochs=1", "transitions_per_client=300", "eval_episodes=1",
-            "final_eval_episodes=1", "client_mix={expert: 1, random: 1}", "clients_per_round=2", "hidden_sizes=32,32"]
+TINY_RUN = [
+    "task=pendulum",
+    "rounds=2",
+    "local_epochs=1",
+    "transitions_per_client=300",
+    "eval_episodes=1",
+    "final_eval_episodes=1",
+    "client_mix={expert: 1, random: 1}",
+    "clients_per_round=2",
+    "hidden_sizes=32,32",
+]
 
-_unavailable = namespaces_unavailable() or (None if shutil.which("openssl") and shutil.which("ssh-keygen")
-                                            else "openssl and ssh-keygen are needed by deploy/make-certs.sh")
+_unavailable = namespaces_unavailable() or (
+    None
+    if shutil.which("openssl") and shutil.which("ssh-keygen")
+    else "openssl and ssh-keygen are needed by deploy/make-certs.sh"
+)
 pytestmark = [
     pytest.mark.skipif(_unavailable is not None, reason=f"multi-host test skipped: {_unavailable}"),
     pytest.mark.xdist_group("netns"),  # one pytest worker: both tests use the same namespaces and subnet
@@ -50,8 +62,12 @@ pytestmark = [
 def host_env(home: Path, **extra: str) -> dict[str, str]:
     """What a shell on a host with FEDORA installed and its environment activated would have."""
     env = {key: value for key, value in os.environ.items() if not key.startswith(("FLWR_", "FEDORA_"))}
-    env.update(PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '/usr/bin:/bin')}",
-               HOME=str(home), PYTHONUNBUFFERED="1", **extra)
+    env.update(
+        PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '/usr/bin:/bin')}",
+        HOME=str(home),
+        PYTHONUNBUFFERED="1",
+        **extra,
+    )
     return env
 
 
@@ -62,15 +78,26 @@ def copy_into(directory: Path, *files: Path) -> None:
 
 
 def make_certs(out: Path, *args: str) -> None:
-    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), "--out", str(out), *args], check=True, timeout=60,
-                   capture_output=True)
+    subprocess.run(
+        ["bash", str(DEPLOY / "make-certs.sh"), "--out", str(out), *args], check=True, timeout=60, capture_output=True
+    )
 
 
 def tiny_experiment(out: Path) -> tuple[Path, list[Path]]:
     """deploy/prepare-experiment.py for a two-round, two-client pendulum run: (config.yaml, client datasets)."""
-    printed = subprocess.run([sys.executable, str(DEPLOY / "prepare-experiment.py"), "--out", str(out),
-                              *(f"--set={item}" for item in TINY_RUN)],
-                             capture_output=True, text=True, timeout=120, check=True).stdout
+    printed = subprocess.run(
+        [
+            sys.executable,
+            str(DEPLOY / "prepare-experiment.py"),
+            "--out",
+            str(out),
+            *(f"--set={item}" for item in TINY_RUN),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
     paths = dict(line.split(": ", 1) for line in printed.splitlines())
     return Path(paths["config"].split(" (")[0]), [Path(paths[client]) for client in CLIENTS]
 
@@ -118,8 +145,13 @@ def lab(tmp_path):
 
 
 def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_path):
-    hosts = {"link": f"{SUBNET}.1", "node0": f"{SUBNET}.2", "node1": f"{SUBNET}.3", "rogue": f"{SUBNET}.4",
-             "operator": f"{SUBNET}.10"}
+    hosts = {
+        "link": f"{SUBNET}.1",
+        "node0": f"{SUBNET}.2",
+        "node1": f"{SUBNET}.3",
+        "rogue": f"{SUBNET}.4",
+        "operator": f"{SUBNET}.10",
+    }
     network, processes = lab(hosts)
     failure = lab.failure
     superlink = f"{hosts['link']}:9091"
@@ -127,8 +159,9 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
     def run_on(host: str, name: str, script: str, *args: str) -> subprocess.Popen:
         home = tmp_path / host
         home.mkdir(exist_ok=True)
-        return processes.start(name, [*network.exec_prefix(host), "bash", str(DEPLOY / script), *args],
-                               host_env(home), cwd=home)
+        return processes.start(
+            name, [*network.exec_prefix(host), "bash", str(DEPLOY / script), *args], host_env(home), cwd=home
+        )
 
     # The operator's workstation: a CA, the SuperLink's certificate for its address, a key pair per SuperNode.
     certs = tmp_path / "ca-workstation"
@@ -141,8 +174,7 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
     copy_into(tmp_path / "link" / "certs", certs / "ca.crt", certs / "superlink.crt", certs / "superlink.key")
     copy_into(tmp_path / "link" / "certs" / "public-keys", *(certs / "public-keys" / f"{c}.pub" for c in CLIENTS))
     for index, (host, name) in enumerate([("node0", CLIENTS[0]), ("node1", CLIENTS[1]), ("rogue", ROGUE)]):
-        copy_into(tmp_path / host, certs / "ca.crt", certs / "supernodes" / f"{name}.key",
-                  datasets[min(index, 1)])
+        copy_into(tmp_path / host, certs / "ca.crt", certs / "supernodes" / f"{name}.key", datasets[min(index, 1)])
     copy_into(tmp_path / "operator", certs / "ca.crt")
 
     run_on("link", "superlink", "start-superlink.sh", "--certs", "certs", "--state-dir", "state")
@@ -150,16 +182,42 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
     assert "registered client-000" in processes.log("superlink"), failure("client-000's key was not registered")
 
     for index, (host, name) in enumerate([("node0", CLIENTS[0]), ("node1", CLIENTS[1])]):
-        run_on(host, name, "start-supernode.sh", "--superlink", superlink, "--ca-cert", "ca.crt",
-               "--key", f"{name}.key", "--dataset", f"client_{index:03d}.npz", "--state-dir", "state")
+        run_on(
+            host,
+            name,
+            "start-supernode.sh",
+            "--superlink",
+            superlink,
+            "--ca-cert",
+            "ca.crt",
+            "--key",
+            f"{name}.key",
+            "--dataset",
+            f"client_{index:03d}.npz",
+            "--state-dir",
+            "state",
+        )
     deadline = time.monotonic() + NODES_ONLINE_S
     while processes.log("superlink").count("[Fleet.ActivateNode] Activated node_id") < 2:
         assert time.monotonic() < deadline, failure("the two registered SuperNodes did not come online")
         time.sleep(0.5)
 
     # A SuperNode with a valid CA certificate but an unregistered key is turned away.
-    rogue = run_on("rogue", ROGUE, "start-supernode.sh", "--superlink", superlink, "--ca-cert", "ca.crt",
-                   "--key", f"{ROGUE}.key", "--dataset", "client_001.npz", "--state-dir", "state")
+    rogue = run_on(
+        "rogue",
+        ROGUE,
+        "start-supernode.sh",
+        "--superlink",
+        superlink,
+        "--ca-cert",
+        "ca.crt",
+        "--key",
+        f"{ROGUE}.key",
+        "--dataset",
+        "client_001.npz",
+        "--state-dir",
+        "state",
+    )
     try:
         rogue_status = rogue.wait(timeout=ROGUE_REFUSED_S)
     except subprocess.TimeoutExpired:
@@ -168,8 +226,19 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
     assert "Failed to activate SuperNode" in processes.log(ROGUE), failure("no refusal in the rogue's log")
     assert "No SuperNode found with the given public key" in processes.log("superlink"), failure("no refusal logged")
 
-    submit = run_on("operator", "submit", "submit-run.sh", "--superlink", superlink, "--ca-cert", "ca.crt",
-                    "--config", str(config_file), "--run-dir", str(run_dir))
+    submit = run_on(
+        "operator",
+        "submit",
+        "submit-run.sh",
+        "--superlink",
+        superlink,
+        "--ca-cert",
+        "ca.crt",
+        "--config",
+        str(config_file),
+        "--run-dir",
+        str(run_dir),
+    )
     wait_for_run(run_dir, submit, failure)
     for index, host in enumerate(["node0", "node1"]):  # each ClientApp kept its state on its own host
         assert list((tmp_path / host / "state").glob(f"*/{CLIENTS[index]}.pt")), failure(f"no client state on {host}")
@@ -183,8 +252,14 @@ def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
     make_certs(certs, "--clients", "2")  # the documented default names: DNS:superlink, client-000, client-001
     env = host_env(tmp_path, FEDORA_CERTS=str(certs), FEDORA_VOLUMES=str(volumes))
     files = [item for name in ("compose.yml", "compose-tls.yml") for item in ("-f", str(REPO_ROOT / "docker" / name))]
-    resolved = subprocess.run([*command, *files, "config", "--format", "json"], capture_output=True, text=True,
-                              timeout=60, env=env, check=True)
+    resolved = subprocess.run(
+        [*command, *files, "config", "--format", "json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        check=True,
+    )
     services = json.loads(resolved.stdout)["services"]
 
     addresses = {name: f"{SUBNET}.{index + 1}" for index, name in enumerate(sorted(services))}
@@ -231,20 +306,36 @@ def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
                 assert status == 0, failure(f"{dependency} failed")
         service = services[name]
         arguments = [container_path(name, a) for a in [*service["entrypoint"], *service.get("command", [])]]
-        processes.start(name, [*network.exec_prefix(name), *arguments],
-                        host_env(roots[name] / "tmp", FLWR_HOME=str(roots[name] / "tmp" / "flwr-home"),
-                                 MPLBACKEND="Agg"), cwd=roots[name] / "app")
+        processes.start(
+            name,
+            [*network.exec_prefix(name), *arguments],
+            host_env(roots[name] / "tmp", FLWR_HOME=str(roots[name] / "tmp" / "flwr-home"), MPLBACKEND="Agg"),
+            cwd=roots[name] / "app",
+        )
 
     deadline = time.monotonic() + NODES_ONLINE_S
     while processes.log("superlink").count("[Fleet.ActivateNode] Activated node_id") < 2:
         assert time.monotonic() < deadline, failure("the compose SuperNodes did not come online")
         time.sleep(0.5)
     serverapp_runs = roots["serverapp"] / "app" / "runs"  # /app/runs as the ServerApp container sees it
-    submit = processes.start("submit", [*network.exec_prefix("operator"), "bash", str(DEPLOY / "submit-run.sh"),
-                                        "--superlink", "superlink:9091", "--ca-cert", str(certs / "ca.crt"),
-                                        "--config", str(serverapp_runs / config_file.name),
-                                        "--run-dir", str(serverapp_runs / "compose-run")],
-                             host_env(tmp_path / "operator"), cwd=tmp_path)
+    submit = processes.start(
+        "submit",
+        [
+            *network.exec_prefix("operator"),
+            "bash",
+            str(DEPLOY / "submit-run.sh"),
+            "--superlink",
+            "superlink:9091",
+            "--ca-cert",
+            str(certs / "ca.crt"),
+            "--config",
+            str(serverapp_runs / config_file.name),
+            "--run-dir",
+            str(serverapp_runs / "compose-run"),
+        ],
+        host_env(tmp_path / "operator"),
+        cwd=tmp_path,
+    )
     wait_for_run(volumes / "runs" / "compose-run", submit, failure)
     for client in CLIENTS:
         assert list((volumes / client / "state").glob(f"*/{client}.pt")), failure(f"no state in {client}'s volume")

@@ -49,10 +49,20 @@ def test_asymmetric_bounds_single_and_batched_learners_agree_and_act_within_them
     spec = ModelSpec.bounded(5, LOW, HIGH, (16, 16))
     config = resolve(ExperimentConfig(algorithm="fedora", batch_size=32))
     datasets = [synthetic_dataset(n, 5, 2, seed=i) for i, n in enumerate((120, 90))]
-    datasets = [type(d)(d.observations, np.clip(d.actions, data.LOW, data.HIGH), d.rewards, d.next_observations,
-                        d.terminals, d.timeouts) for d in datasets]
-    singles = [LocalLearner(spec, objective(config), d, 3e-4, 3e-4, torch.device("cpu"), s)
-               for d, s in zip(datasets, (1, 2))]
+    datasets = [
+        type(d)(
+            d.observations,
+            np.clip(d.actions, data.LOW, data.HIGH),
+            d.rewards,
+            d.next_observations,
+            d.terminals,
+            d.timeouts,
+        )
+        for d in datasets
+    ]
+    singles = [
+        LocalLearner(spec, objective(config), d, 3e-4, 3e-4, torch.device("cpu"), s) for d, s in zip(datasets, (1, 2))
+    ]
     batched = BatchedLearner(spec, objective(config), datasets, 3e-4, 3e-4, torch.device("cpu"), (1, 2))
     actor, critic = initial_vectors(spec, 0)
     expected = [learner.run_round(actor, critic, 6) for learner in singles]
@@ -66,23 +76,42 @@ def test_asymmetric_bounds_single_and_batched_learners_agree_and_act_within_them
 
 def three_clients(directory: Path) -> dict[str, str]:
     """alice: .npz, bob: D4RL HDF5, carol: a Minari dataset directory."""
-    return {"alice": str(data.write_npz(directory / "alice.npz", data.episodes(1, 3, 100))),
-            "bob": str(data.write_d4rl(directory / "bob.hdf5", data.episodes(2, 3, 100))),
-            "carol": str(data.write_minari(directory / "minari", "own/carol-v0", data.episodes(3, 3, 100)))}
+    return {
+        "alice": str(data.write_npz(directory / "alice.npz", data.episodes(1, 3, 100))),
+        "bob": str(data.write_d4rl(directory / "bob.hdf5", data.episodes(2, 3, 100))),
+        "carol": str(data.write_minari(directory / "minari", "own/carol-v0", data.episodes(3, 3, 100))),
+    }
 
 
 def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
-    values = {"task": "offline", "rounds": 2, "local_epochs": 1, "hidden_sizes": [16, 16], "batch_size": 64,
-              "client_datasets": clients, "output_dir": str(path.parent / "runs"), **extra}
+    values = {
+        "task": "offline",
+        "rounds": 2,
+        "local_epochs": 1,
+        "hidden_sizes": [16, 16],
+        "batch_size": 64,
+        "client_datasets": clients,
+        "output_dir": str(path.parent / "runs"),
+        **extra,
+    }
     path.write_text(yaml.safe_dump(values))
     return path
 
 
 def fedora(cwd: Path, *arguments: str, timeout: int = 900) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
-               MINARI_DATASETS_PATH=str(cwd / "minari"))
-    return subprocess.run([sys.executable, "-m", "fedora_server.cli", *arguments], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    env = dict(
+        os.environ,
+        PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+        MINARI_DATASETS_PATH=str(cwd / "minari"),
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", *arguments],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def only_run(runs: Path) -> Path:
@@ -122,15 +151,24 @@ def test_offline_federation_evaluated_in_a_gymnasium_environment(tmp_path):
     for step in range(300):
         action = rng.uniform(-2, 2, size=1).astype(np.float32)
         next_observation, reward, terminated, truncated, _ = env.step(action)
-        for key, value in zip(columns, (observation, action, reward, next_observation, terminated,
-                                        truncated or step == 299)):
+        for key, value in zip(
+            columns, (observation, action, reward, next_observation, terminated, truncated or step == 299)
+        ):
             columns[key].append(value)
         observation = env.reset()[0] if terminated or truncated else next_observation
     np.savez(tmp_path / "pendulum.npz", **{k: np.asarray(v, dtype=np.float32) for k, v in columns.items()})
     clients = {"a": str(tmp_path / "pendulum.npz")}
-    config = write_config(tmp_path / "own.yaml", clients, observation_dim=3, action_low=[-2.0], action_high=[2.0],
-                          eval_env="Pendulum-v1", reference_returns=[-1200.0, -150.0], eval_episodes=0,
-                          final_eval_episodes=1)
+    config = write_config(
+        tmp_path / "own.yaml",
+        clients,
+        observation_dim=3,
+        action_low=[-2.0],
+        action_high=[2.0],
+        eval_env="Pendulum-v1",
+        reference_returns=[-1200.0, -150.0],
+        eval_episodes=0,
+        final_eval_episodes=1,
+    )
     result = fedora(tmp_path, "run", str(config))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())

@@ -46,8 +46,13 @@ REFERENCE = [np.linspace(-1, 1, 6).astype(np.float32), np.linspace(0, 2, 4).asty
 
 def client_vectors(count: int, seed: int = 0) -> list[list[np.ndarray]]:
     rng = np.random.default_rng(seed)
-    return [[(array + rng.normal(size=array.shape) * rng.choice([0.1, 1.0, 10.0])).astype(np.float32)
-             for array in REFERENCE] for _ in range(count)]
+    return [
+        [
+            (array + rng.normal(size=array.shape) * rng.choice([0.1, 1.0, 10.0])).astype(np.float32)
+            for array in REFERENCE
+        ]
+        for _ in range(count)
+    ]
 
 
 def fit_results(vectors: list[list[np.ndarray]]) -> list:
@@ -68,14 +73,13 @@ def test_clipping_is_flowers_flatclip_on_the_packed_vectors():
 
 def test_the_average_without_noise_is_flowers_fixed_clipping_wrapper_on_fedavg():
     vectors = client_vectors(4, seed=1)
-    wrapper = DifferentialPrivacyServerSideFixedClipping(FedAvg(), noise_multiplier=0.0, clipping_norm=0.5,
-                                                         num_sampled_clients=4)
+    wrapper = DifferentialPrivacyServerSideFixedClipping(
+        FedAvg(), noise_multiplier=0.0, clipping_norm=0.5, num_sampled_clients=4
+    )
     wrapper.current_round_params = [a.copy() for a in REFERENCE]
     flowers, _ = wrapper.aggregate_fit(1, fit_results(vectors), [])
-    mean, _ = private_average([packed(v) - packed(REFERENCE) for v in vectors], 0.5, 0.0, 4,
-                              np.random.default_rng(0))
-    np.testing.assert_allclose(packed(REFERENCE) + mean, packed(parameters_to_ndarrays(flowers)), rtol=1e-5,
-                               atol=1e-6)
+    mean, _ = private_average([packed(v) - packed(REFERENCE) for v in vectors], 0.5, 0.0, 4, np.random.default_rng(0))
+    np.testing.assert_allclose(packed(REFERENCE) + mean, packed(parameters_to_ndarrays(flowers)), rtol=1e-5, atol=1e-6)
 
 
 def test_the_noise_is_flowers_stdv_and_the_adaptive_rule_moves_c_as_flowers_wrapper():
@@ -85,31 +89,39 @@ def test_the_noise_is_flowers_stdv_and_the_adaptive_rule_moves_c_as_flowers_wrap
         assert count_noise_std(z, m, stddev) == expected_stddev
         assert update_noise_multiplier(z, m, stddev) == pytest.approx(expected_z)
     vectors = client_vectors(5, seed=2)
-    wrapper = DifferentialPrivacyServerSideAdaptiveClipping(FedAvg(), noise_multiplier=0.0, num_sampled_clients=5,
-                                                            initial_clipping_norm=1.0)  # no noise on the count
+    wrapper = DifferentialPrivacyServerSideAdaptiveClipping(
+        FedAvg(), noise_multiplier=0.0, num_sampled_clients=5, initial_clipping_norm=1.0
+    )  # no noise on the count
     wrapper.current_round_params = [a.copy() for a in REFERENCE]
     wrapper.aggregate_fit(1, fit_results(vectors), [])
-    _, clipped = private_average([packed(v) - packed(REFERENCE) for v in vectors], 1.0, 0.0, 5,
-                                 np.random.default_rng(0))
+    _, clipped = private_average(
+        [packed(v) - packed(REFERENCE) for v in vectors], 1.0, 0.0, 5, np.random.default_rng(0)
+    )
     assert next_clipping_norm(1.0, clipped, 5, 0.5, 0.2) == pytest.approx(wrapper.clipping_norm, rel=1e-12)
 
 
 def test_epsilon_is_the_rdp_accountants_at_half_the_noise_multiplier_under_replace_one():
-    flowers = RdpAccountant(PrivacyConfig(1e-5, 20, NeighboringRelation.REPLACE_ONE,
-                                          SamplingMethod.WITHOUT_REPLACEMENT))
+    flowers = RdpAccountant(
+        PrivacyConfig(1e-5, 20, NeighboringRelation.REPLACE_ONE, SamplingMethod.WITHOUT_REPLACEMENT)
+    )
     flowers.compose(GaussianPrivacyEvent(noise_multiplier=0.5, sample_size=5, population_size=20), 30)
     assert epsilon(1.0, 30, 20, 5, 1e-5) == pytest.approx(flowers.get_epsilon(1e-5), rel=1e-9)
     spent = [epsilon(z, 30, 20, 20, 1e-5) for z in (0.5, 1.0, 2.0)]
     assert spent[0] > spent[1] > spent[2] > 0 and epsilon(0.0, 30, 20, 20, 1e-5) == math.inf
 
 
-@pytest.mark.parametrize("settings, message", [
-    (["dp=fixed"], "field 'weighting' = 'fedora'; expected uniform with dp"),
-    (["dp=fixed", "weighting=uniform", "robust_aggregation=median"], "field 'robust_aggregation'"),
-    (["dp=adaptive", "weighting=uniform", "dp_noise_multiplier=1.0", "clients_per_round=2"],
-     "field 'dp_noise_multiplier' = 1.0; expected below 2 x the clipped-count stddev"),
-    (["dp=laplace"], "field 'dp' = 'laplace'"),
-])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (["dp=fixed"], "field 'weighting' = 'fedora'; expected uniform with dp"),
+        (["dp=fixed", "weighting=uniform", "robust_aggregation=median"], "field 'robust_aggregation'"),
+        (
+            ["dp=adaptive", "weighting=uniform", "dp_noise_multiplier=1.0", "clients_per_round=2"],
+            "field 'dp_noise_multiplier' = 1.0; expected below 2 x the clipped-count stddev",
+        ),
+        (["dp=laplace"], "field 'dp' = 'laplace'"),
+    ],
+)
 def test_a_bad_dp_setting_is_one_error_naming_the_field(settings, message):
     with pytest.raises(ConfigError, match=message):
         load_config("pendulum", settings)
@@ -120,24 +132,30 @@ DP = {"dp": "fixed", "weighting": "uniform", "dp_noise_multiplier": 0.5, "dp_cli
 
 def test_dp_end_to_end_on_the_batched_engine_bounds_each_round_and_reports_epsilon(tmp_path):
     plain = start(tiny_config(tmp_path, weighting="uniform"), tmp_path / "plain")
-    clipped = start(tiny_config(tmp_path, **{**DP, "dp_noise_multiplier": 0.0, "dp_clipping_norm": 0.002}), tmp_path / "clip-only")
+    clipped = start(
+        tiny_config(tmp_path, **{**DP, "dp_noise_multiplier": 0.0, "dp_clipping_norm": 0.002}), tmp_path / "clip-only"
+    )
     noised = start(tiny_config(tmp_path, **DP), tmp_path / "noised")
     adaptive = start(tiny_config(tmp_path, **{**DP, "dp": "adaptive", "dp_noise_multiplier": 0.1}), tmp_path / "ad")
     run_batched_federations([plain, clipped, noised, adaptive])
-    summaries = {run.run_dir.name: json.loads((run.run_dir / "summary.json").read_text())
-                 for run in (plain, clipped, noised, adaptive)}
+    summaries = {
+        run.run_dir.name: json.loads((run.run_dir / "summary.json").read_text())
+        for run in (plain, clipped, noised, adaptive)
+    }
     assert all(s["status"] == "finished" for s in summaries.values())
     assert "dp" not in summaries["plain"] and summaries["clip-only"]["dp"]["epsilon"] is None
-    assert summaries["noised"]["dp"] == pytest.approx({**summaries["noised"]["dp"], "epsilon": epsilon(
-        0.5, 3, 3, 2, 1e-5), "delta": 1e-5, "rounds": 3})
+    assert summaries["noised"]["dp"] == pytest.approx(
+        {**summaries["noised"]["dp"], "epsilon": epsilon(0.5, 3, 3, 2, 1e-5), "delta": 1e-5, "rounds": 3}
+    )
     assert math.isfinite(summaries["ad"]["dp"]["epsilon"])
     assert len(json.loads((adaptive.run_dir / "dp.json").read_text())) == 3  # C after each round, for a resume
     assert [row["round"] for row in metrics(clipped.run_dir)] == ["1", "2", "3"]
     # without noise, each round moves the released [pi_fed, Q_fed] by at most C: three rounds, at most 3 C
     moved = torch.load(clipped.run_dir / "checkpoints" / "latest.pt", weights_only=True)
     first_actor, first_critic = initial_vectors(get_task("pendulum").model_spec((16, 16)), clipped.config.seed)
-    distance = np.linalg.norm(np.concatenate([moved["actor"].numpy() - first_actor,
-                                              moved["critic"].numpy() - first_critic]))
+    distance = np.linalg.norm(
+        np.concatenate([moved["actor"].numpy() - first_actor, moved["critic"].numpy() - first_critic])
+    )
     assert 0 < distance <= 3 * 0.002 * (1 + 1e-3)
     unclipped = torch.load(plain.run_dir / "checkpoints" / "latest.pt", weights_only=True)
     assert np.linalg.norm(unclipped["actor"].numpy() - first_actor) > 3 * 0.002  # so the bound above is clipping's

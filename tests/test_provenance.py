@@ -43,9 +43,20 @@ def write_actor(behaviours_dir: Path, level: str, seed: int) -> None:
     torch.manual_seed(seed)
     net = build_actor_mlp(OBS_DIM, ACT_DIM, [8, 8])
     (behaviours_dir / "Hopper-v5").mkdir(parents=True, exist_ok=True)
-    torch.save({"format": "fedora-behaviour-actor-v1", "env_id": "Hopper-v5", "obs_dim": OBS_DIM,
-                "action_dim": ACT_DIM, "hidden_sizes": [8, 8], "action_low": [-1.0] * 3, "action_high": [1.0] * 3,
-                "state_dict": net.state_dict(), "num_timesteps": 0}, behaviours_dir / "Hopper-v5" / f"{level}.pt")
+    torch.save(
+        {
+            "format": "fedora-behaviour-actor-v1",
+            "env_id": "Hopper-v5",
+            "obs_dim": OBS_DIM,
+            "action_dim": ACT_DIM,
+            "hidden_sizes": [8, 8],
+            "action_low": [-1.0] * 3,
+            "action_high": [1.0] * 3,
+            "state_dict": net.state_dict(),
+            "num_timesteps": 0,
+        },
+        behaviours_dir / "Hopper-v5" / f"{level}.pt",
+    )
 
 
 def test_a_level_dataset_is_keyed_by_its_policy_file_and_rebuilt_when_it_changes(tmp_path, minari_root, capsys):
@@ -57,8 +68,9 @@ def test_a_level_dataset_is_keyed_by_its_policy_file_and_rebuilt_when_it_changes
     assert key == json.loads(json.dumps(level_provenance("Hopper-v5", "medium", behaviours_dir=behaviours)))
     assert key["action_noise"] == 0.05 and key["versions"] == simulator_versions()
     assert len(key["behaviour"]["sha256"]) == 64
-    assert read_partition_manifest(first)["provenance"] == json.loads(json.dumps(
-        partition_provenance("Hopper-v5", "medium=1", 100, behaviours_dir=behaviours)))
+    assert read_partition_manifest(first)["provenance"] == json.loads(
+        json.dumps(partition_provenance("Hopper-v5", "medium=1", 100, behaviours_dir=behaviours))
+    )
     assert capsys.readouterr().err == ""
 
     write_actor(behaviours, "medium", seed=1)  # another policy under the same name: the cache is stale
@@ -76,8 +88,15 @@ def test_a_level_dataset_is_keyed_by_its_policy_file_and_rebuilt_when_it_changes
 
 
 def test_an_unkeyed_cache_from_before_is_rebuilt(tmp_path, minari_root, capsys):
-    old = [{"observations": np.zeros((3, OBS_DIM)), "actions": np.zeros((2, ACT_DIM), dtype=np.float32),
-            "rewards": np.zeros(2), "terminations": np.array([False, True]), "truncations": np.zeros(2, dtype=bool)}]
+    old = [
+        {
+            "observations": np.zeros((3, OBS_DIM)),
+            "actions": np.zeros((2, ACT_DIM), dtype=np.float32),
+            "rewards": np.zeros(2),
+            "terminations": np.array([False, True]),
+            "truncations": np.zeros(2, dtype=bool),
+        }
+    ]
     write_minari_dataset("fedora/hopper/random-v0", old * 200, "Hopper-v5", "old", minari_root)
     out = build_partition("Hopper-v5", "random=1", 100, tmp_path / "p", progress=False)
     assert "stale: it records no provenance" in capsys.readouterr().err
@@ -89,8 +108,9 @@ def test_a_partition_is_drawn_the_same_whatever_size_the_cache_grew_to(tmp_path)
     build_partition("Hopper-v5", "random=2", 3000, tmp_path / "large", progress=False)  # the cache grows
     again = build_partition("Hopper-v5", "random=2", 100, tmp_path / "again", progress=False)
     for client in range(2):
-        np.testing.assert_array_equal(load_partition_client(small, client)[0].observations,
-                                      load_partition_client(again, client)[0].observations)
+        np.testing.assert_array_equal(
+            load_partition_client(small, client)[0].observations, load_partition_client(again, client)[0].observations
+        )
 
 
 def test_a_stale_built_in_partition_is_rebuilt(tmp_path):
@@ -107,8 +127,9 @@ def test_a_stale_built_in_partition_is_rebuilt(tmp_path):
     manifest["provenance"]["code"] = "0" * 64  # as if built by other behaviour code
     manifest_path.write_text(json.dumps(manifest))
     ensure_partition(config, progress=messages.append)
-    assert messages[0].endswith(f"stale: code '{'0' * 19}...' cached, "
-                                f"'{get_task('pendulum').data_provenance()['code'][:19]}...' wanted")
+    assert messages[0].endswith(
+        f"stale: code '{'0' * 19}...' cached, '{get_task('pendulum').data_provenance()['code'][:19]}...' wanted"
+    )
     assert read_partition_manifest(partition)["provenance"]["code"] != "0" * 64
 
 
@@ -132,9 +153,13 @@ def write_d4rl(path: Path, episodes: int, length: int, offset: float) -> Path:
     observations[:, 0] = offset + np.arange(n)
     timeouts = (np.arange(n) % length) == length - 1
     with h5py.File(path, "w") as file:
-        for key, value in {"observations": observations, "actions": rng.uniform(-1, 1, (n, ACT_DIM)).astype(np.float32),
-                           "rewards": rng.standard_normal(n).astype(np.float32),
-                           "terminals": np.zeros(n, dtype=bool), "timeouts": timeouts}.items():
+        for key, value in {
+            "observations": observations,
+            "actions": rng.uniform(-1, 1, (n, ACT_DIM)).astype(np.float32),
+            "rewards": rng.standard_normal(n).astype(np.float32),
+            "terminals": np.zeros(n, dtype=bool),
+            "timeouts": timeouts,
+        }.items():
             file.create_dataset(key, data=value)
     return path
 
@@ -143,8 +168,18 @@ def test_cli_build_from_d4rl_files(tmp_path, capsys):
     expert = write_d4rl(tmp_path / "expert-data.hdf5", episodes=20, length=11, offset=0.0)
     medium = write_d4rl(tmp_path / "hopper-medium-v2.hdf5", episodes=20, length=11, offset=1e6)
     out = tmp_path / "part"
-    base = ["data", "build", "Hopper-v5", "--spec", "expert=2,medium=1", "--size", "30", "--out", str(out),
-            "--no-progress"]
+    base = [
+        "data",
+        "build",
+        "Hopper-v5",
+        "--spec",
+        "expert=2,medium=1",
+        "--size",
+        "30",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     assert fedora_main([*base, "--from", f"expert={expert}", "--from", str(medium)]) == 0
     manifest = read_partition_manifest(out)
     assert [c["level"] for c in manifest["clients"]] == ["expert", "expert", "medium"]
@@ -156,17 +191,23 @@ def test_cli_build_from_d4rl_files(tmp_path, capsys):
         assert (set(rows) <= expert_rows) == (level == "expert") and len(rows) >= 30
     capsys.readouterr()
 
-    bad = [(["--from", str(tmp_path / "data.hdf5")], "cannot tell its level from the name"),
-           (["--from", f"random={expert}"], "level(s) random have a source but no clients"),
-           (["--from", f"expert={expert}", "--from", f"expert={medium}"], "level 'expert' already has source")]
+    bad = [
+        (["--from", str(tmp_path / "data.hdf5")], "cannot tell its level from the name"),
+        (["--from", f"random={expert}"], "level(s) random have a source but no clients"),
+        (["--from", f"expert={expert}", "--from", f"expert={medium}"], "level 'expert' already has source"),
+    ]
     for extra, message in bad:
         assert fedora_main([*base, *extra]) == 2
         assert message in capsys.readouterr().err
     wide = tmp_path / "wide-expert.hdf5"
     with h5py.File(wide, "w") as file:
-        for key, value in {"observations": np.zeros((4, 17), np.float32), "actions": np.zeros((4, 6), np.float32),
-                           "rewards": np.zeros(4, np.float32), "terminals": np.array([0, 1, 0, 1], bool),
-                           "timeouts": np.zeros(4, bool)}.items():
+        for key, value in {
+            "observations": np.zeros((4, 17), np.float32),
+            "actions": np.zeros((4, 6), np.float32),
+            "rewards": np.zeros(4, np.float32),
+            "terminals": np.array([0, 1, 0, 1], bool),
+            "timeouts": np.zeros(4, bool),
+        }.items():
             file.create_dataset(key, data=value)
     assert fedora_main([*base, "--from", str(wide), "--from", str(medium)]) == 2
     assert "wide-expert.hdf5: obs dim 17, action dim 6, but Hopper-v5 has 11 and 3" in capsys.readouterr().err
@@ -176,15 +217,15 @@ def test_behaviours_command_prints_committed_levels_against_both_references(caps
     assert fedora_main(["behaviours", "hopper"]) == 0
     lines = capsys.readouterr().out.splitlines()
     expert = next(line for line in lines if " expert:" in line)
-    manifest = json.loads((Path(__file__).resolve().parent.parent /
-                           "common/tasks/mujoco/behaviours/Hopper-v5/expert.json").read_text())
+    manifest = json.loads(
+        (Path(__file__).resolve().parent.parent / "common/tasks/mujoco/behaviours/Hopper-v5/expert.json").read_text()
+    )
     assert f"return {manifest['return_mean']:8.1f}" in expert and expert.endswith("100.0 v5")
     d4rl = (manifest["return_mean"] + 20.272305) / (3234.3 + 20.272305) * 100
     assert f"{d4rl:6.1f} D4RL" in expert
     # A task with only its random level committed (as Walker2d had before its expert): said, not an error.
     (tmp_path / "Walker2d-v5").mkdir()
-    (tmp_path / "Walker2d-v5/random.json").write_text(
-        (policies.BEHAVIOURS_DIR / "Walker2d-v5/random.json").read_text())
+    (tmp_path / "Walker2d-v5/random.json").write_text((policies.BEHAVIOURS_DIR / "Walker2d-v5/random.json").read_text())
     monkeypatch.setattr(policies, "BEHAVIOURS_DIR", tmp_path)
     assert fedora_main(["behaviours", "walker2d"]) == 0
     out = capsys.readouterr().out
@@ -193,16 +234,42 @@ def test_behaviours_command_prints_committed_levels_against_both_references(caps
 
 def test_cli_build_from_a_minari_dataset_by_id_and_by_directory(tmp_path, minari_root):
     rng = np.random.default_rng(0)
-    episodes = [{"observations": rng.standard_normal((21, OBS_DIM)), "actions": rng.uniform(-1, 1, (20, ACT_DIM)),
-                 "rewards": rng.standard_normal(20), "terminations": np.arange(20) == 19,
-                 "truncations": np.zeros(20, dtype=bool)} for _ in range(10)]
+    episodes = [
+        {
+            "observations": rng.standard_normal((21, OBS_DIM)),
+            "actions": rng.uniform(-1, 1, (20, ACT_DIM)),
+            "rewards": rng.standard_normal(20),
+            "terminations": np.arange(20) == 19,
+            "truncations": np.zeros(20, dtype=bool),
+        }
+        for _ in range(10)
+    ]
     directory = write_minari_dataset("mujoco/hopper/expert-v0", episodes, "Hopper-v5", "test", minari_root)
     for index, source in enumerate(["mujoco/hopper/expert-v0", f"expert={directory}"]):
         out = tmp_path / f"part{index}"
-        assert fedora_main(["data", "build", "Hopper-v5", "--spec", "expert=2", "--size", "40", "--out", str(out),
-                            "--from", source, "--no-progress"]) == 0
+        assert (
+            fedora_main(
+                [
+                    "data",
+                    "build",
+                    "Hopper-v5",
+                    "--spec",
+                    "expert=2",
+                    "--size",
+                    "40",
+                    "--out",
+                    str(out),
+                    "--from",
+                    source,
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
         manifest = read_partition_manifest(out)
         assert [c["transitions"] for c in manifest["clients"]] == [40, 40]
         assert len(manifest["provenance"]["levels"]["expert"]["sha256"]) == 64
-    assert (read_partition_manifest(tmp_path / "part0")["provenance"]["levels"]["expert"]["sha256"]
-            == read_partition_manifest(tmp_path / "part1")["provenance"]["levels"]["expert"]["sha256"])
+    assert (
+        read_partition_manifest(tmp_path / "part0")["provenance"]["levels"]["expert"]["sha256"]
+        == read_partition_manifest(tmp_path / "part1")["provenance"]["levels"]["expert"]["sha256"]
+    )

@@ -40,8 +40,9 @@ def test_median_with_equal_weights_is_flowers_fedmedian(shape):
 @given(sizes, st.sampled_from([0.0, 0.1, 0.2, 0.25, 0.34, 0.49]))
 def test_trimmed_mean_with_equal_weights_is_flowers_fedtrimmedavg(shape, fraction):
     vectors = replies(*shape)
-    mine = robust_average(vectors, np.full(len(vectors), 1 / len(vectors)), vectors[0], "trimmed-mean",
-                          trim_fraction=fraction)
+    mine = robust_average(
+        vectors, np.full(len(vectors), 1 / len(vectors)), vectors[0], "trimmed-mean", trim_fraction=fraction
+    )
     (flowers,) = aggregate_trimmed_avg([([v], 1) for v in vectors], fraction)
     np.testing.assert_allclose(mine, flowers, rtol=1e-5, atol=1e-5)
 
@@ -77,11 +78,14 @@ def test_norm_clip_bounds_the_move_of_the_federated_vector_whatever_the_weights(
     assert np.linalg.norm(moved) <= 2.0 * np.median(np.linalg.norm(np.stack(vectors), axis=1)) * (1 + 1e-6)
 
 
-@pytest.mark.parametrize("setting, message", [
-    ("robust_aggregation=mean", "field 'robust_aggregation' = 'mean'"),
-    ("trim_fraction=0.5", "field 'trim_fraction' = 0.5; expected in \\[0, 0.5\\)"),
-    ("norm_clip_multiple=0", "field 'norm_clip_multiple' = 0.0; expected > 0"),
-])
+@pytest.mark.parametrize(
+    "setting, message",
+    [
+        ("robust_aggregation=mean", "field 'robust_aggregation' = 'mean'"),
+        ("trim_fraction=0.5", "field 'trim_fraction' = 0.5; expected in \\[0, 0.5\\)"),
+        ("norm_clip_multiple=0", "field 'norm_clip_multiple' = 0.0; expected > 0"),
+    ],
+)
 def test_a_bad_robust_setting_is_one_error_naming_the_field(setting, message):
     with pytest.raises(ConfigError, match=message):
         load_config("pendulum", [setting])
@@ -89,12 +93,27 @@ def test_a_bad_robust_setting_is_one_error_naming_the_field(setting, message):
 
 # --- every attack against every defence, on tiny real runs of the batched engine ---
 
-TINY = {"rounds": 2, "eval_every": 2, "eval_episodes": 1, "final_eval_episodes": 1, "local_epochs": 1,
-        "transitions_per_client": 300, "hidden_sizes": [16, 16], "batch_size": 64, "engine": "batched",
-        "client_mix": {"expert": 3, "degraded": 2}, "attack_clients": [0], "attack_scale": 50.0}
-ATTACKS = {"scale": {"attack": "scale"}, "sign-flip": {"attack": "sign-flip"}, "random": {"attack": "random"},
-           "inflated-j": {"attack_policy_value": 1e4},
-           "scale+inflated-j": {"attack": "scale", "attack_policy_value": 1e4}}
+TINY = {
+    "rounds": 2,
+    "eval_every": 2,
+    "eval_episodes": 1,
+    "final_eval_episodes": 1,
+    "local_epochs": 1,
+    "transitions_per_client": 300,
+    "hidden_sizes": [16, 16],
+    "batch_size": 64,
+    "engine": "batched",
+    "client_mix": {"expert": 3, "degraded": 2},
+    "attack_clients": [0],
+    "attack_scale": 50.0,
+}
+ATTACKS = {
+    "scale": {"attack": "scale"},
+    "sign-flip": {"attack": "sign-flip"},
+    "random": {"attack": "random"},
+    "inflated-j": {"attack_policy_value": 1e4},
+    "scale+inflated-j": {"attack": "scale", "attack_policy_value": 1e4},
+}
 DEFENCES = ("none", "norm-clip", "trimmed-mean", "median")
 
 
@@ -108,19 +127,35 @@ def rounds_seen(tmp_path_factory):
     def observed(self, reports, failures, server_round=0):
         before = self.actor_vector.copy(), self.critic_vector.copy()
         result = original(self, reports, failures, server_round)
-        seen.append({"config": self.config, "before": before, "reports": reports, "result": result,
-                     "after": (self.actor_vector.copy(), self.critic_vector.copy())})
+        seen.append(
+            {
+                "config": self.config,
+                "before": before,
+                "reports": reports,
+                "result": result,
+                "after": (self.actor_vector.copy(), self.critic_vector.copy()),
+            }
+        )
         return result
 
     runs = []
     for attack, settings_ in ATTACKS.items():
         for defence in DEFENCES:
-            config = load_config("pendulum", settings={**TINY, **settings_, "robust_aggregation": defence,
-                                                       "name": f"{attack}-{defence}", "data_dir": str(tmp_path)})
+            config = load_config(
+                "pendulum",
+                settings={
+                    **TINY,
+                    **settings_,
+                    "robust_aggregation": defence,
+                    "name": f"{attack}-{defence}",
+                    "data_dir": str(tmp_path),
+                },
+            )
             run_dir = tmp_path / f"{attack}-{defence}"
             write_resolved_config(run_dir, config)
-            runs.append(BatchedRun(config, run_dir, ensure_partition(config, progress=lambda _: None),
-                                   progress=lambda _: None))
+            runs.append(
+                BatchedRun(config, run_dir, ensure_partition(config, progress=lambda _: None), progress=lambda _: None)
+            )
     FederatedServer.aggregate = observed
     try:
         run_batched_federations(runs)

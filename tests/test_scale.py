@@ -9,8 +9,18 @@ from tests.cli_runs import run_fedora
 
 
 def test_fifty_clients_twenty_sampled_per_round(tmp_path):
-    _, run_dir = run_fedora(tmp_path, "--set", "client_mix={expert: 25, random: 25}", "--set", "clients_per_round=20",
-                            "--set", "eval_episodes=1", "--set", "final_eval_episodes=1", timeout=600)
+    _, run_dir = run_fedora(
+        tmp_path,
+        "--set",
+        "client_mix={expert: 25, random: 25}",
+        "--set",
+        "clients_per_round=20",
+        "--set",
+        "eval_episodes=1",
+        "--set",
+        "final_eval_episodes=1",
+        timeout=600,
+    )
     rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
     assert [int(r["clients_used"]) for r in rows] == [20, 20]
     sampled = [{k.split("/", 1)[1] for k, v in r.items() if k.startswith("actor_weight/") and v} for r in rows]

@@ -21,9 +21,13 @@ def test_aggregation_uses_fedora_weights_and_drops_every_kind_of_bad_reply(tmp_p
     nan_actor[0] = np.nan
     inf_critic = critic.copy()
     inf_critic[-1] = np.inf
-    bad = [reply("nan", nan_actor, critic, 1.0), reply("inf", actor, inf_critic, 1.0),
-           reply("short", actor[:-3], critic, 1.0), reply("fingerprint", actor, critic, 1.0, actor_fp="other/v9"),
-           reply("lying-nan-value", actor, critic, float("nan"))]
+    bad = [
+        reply("nan", nan_actor, critic, 1.0),
+        reply("inf", actor, inf_critic, 1.0),
+        reply("short", actor[:-3], critic, 1.0),
+        reply("fingerprint", actor, critic, 1.0, actor_fp="other/v9"),
+        reply("lying-nan-value", actor, critic, float("nan")),
+    ]
     with caplog.at_level(logging.WARNING):
         parameters, _ = strategy.aggregate_fit(1, [good_a, *bad, good_b], [])
     new_actor, new_critic = parameters_to_ndarrays(parameters)
@@ -77,6 +81,12 @@ def test_last_round_records_metrics_checkpoint_and_final_outputs_and_evaluate_do
     parameters, _ = strategy.aggregate_fit(1, [reply("a", actor, critic, 1.0)], [])
     assert strategy.evaluate(1, parameters) is None
     assert "server_return" in strategy.server.recorder.rows[-1]
-    for name in ("metrics.csv", "summary.json", "policy.npz", "server_return.png", "client_weights.png",
-                 "checkpoints/latest.pt"):
+    for name in (
+        "metrics.csv",
+        "summary.json",
+        "policy.npz",
+        "server_return.png",
+        "client_weights.png",
+        "checkpoints/latest.pt",
+    ):
         assert (tmp_path / name).is_file(), name

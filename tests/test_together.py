@@ -13,8 +13,11 @@ from tests.batched_runs import assert_same_numbers, metrics, start, tiny_config
 
 
 def test_three_runs_trained_together_equal_each_run_alone(tmp_path):
-    configs = [tiny_config(tmp_path, seed=0), tiny_config(tmp_path, seed=1),
-               tiny_config(tmp_path, seed=2, rounds=2, client_mix={"expert": 1, "degraded": 2})]
+    configs = [
+        tiny_config(tmp_path, seed=0),
+        tiny_config(tmp_path, seed=1),
+        tiny_config(tmp_path, seed=2, rounds=2, client_mix={"expert": 1, "degraded": 2}),
+    ]
     for index, config in enumerate(configs):
         run = start(config, tmp_path / f"alone-{index}")
         run_batched_federation(run.config, run.run_dir, run.partition, progress=lambda _: None)
@@ -26,8 +29,9 @@ def test_three_runs_trained_together_equal_each_run_alone(tmp_path):
         summaries = [json.loads((d / "summary.json").read_text()) for d in (alone, together)]
         assert summaries[0]["status"] == summaries[1]["status"] == "finished"
         assert summaries[0]["final_return"] == pytest.approx(summaries[1]["final_return"], rel=1e-5)
-        np.testing.assert_allclose(np.load(alone / "policy.npz")["W0"],
-                                   np.load(together / "policy.npz")["W0"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            np.load(alone / "policy.npz")["W0"], np.load(together / "policy.npz")["W0"], rtol=1e-5, atol=1e-6
+        )
 
 
 def test_a_group_resumes_each_run_from_its_own_checkpoint(tmp_path):
@@ -47,5 +51,6 @@ def test_runs_with_different_objectives_are_not_trained_together(tmp_path):
     assert together_key(fedora) == together_key(dataclasses.replace(fedora, seed=5, rounds=9))
     assert together_key(fedora) != together_key(fed_a)
     with pytest.raises(ValueError, match="must share"):
-        run_batched_federations([BatchedRun(fedora, tmp_path / "a", tmp_path), BatchedRun(fed_a, tmp_path / "b",
-                                                                                           tmp_path)])
+        run_batched_federations(
+            [BatchedRun(fedora, tmp_path / "a", tmp_path), BatchedRun(fed_a, tmp_path / "b", tmp_path)]
+        )

@@ -55,8 +55,9 @@ def test_the_cap_holds_when_the_other_weights_are_subnormal():
 
 
 @settings(max_examples=300, deadline=None)
-@given(data=st.data(), count=clients, liar_value=huge,
-       liar_size=st.floats(min_value=1, max_value=1e12, allow_nan=False))
+@given(
+    data=st.data(), count=clients, liar_value=huge, liar_size=st.floats(min_value=1, max_value=1e12, allow_nan=False)
+)
 def test_weights_sum_to_one_and_no_liar_passes_the_cap(data, count, liar_value, liar_size):
     values = data.draw(st.lists(honest_values, min_size=count - 1, max_size=count - 1)) + [liar_value]
     sizes = data.draw(st.lists(st.integers(1, 100_000), min_size=count - 1, max_size=count - 1)) + [liar_size]
@@ -106,15 +107,26 @@ def test_an_infeasible_cap_is_a_config_error():
         load_config(None, ["task=pendulum", "client_mix={expert: 3, random: 3}", "max_client_weight=0.1"])
 
 
-@pytest.mark.parametrize("override", ["actor_temperature=.inf", "critic_temperature=.nan", "tau=1e400",
-                                      "rounds=1e308", "hidden_sizes=100000,100000", "task=/abs/path",
-                                      "task=../up", "client_mix={../x: 2}"])
+@pytest.mark.parametrize(
+    "override",
+    [
+        "actor_temperature=.inf",
+        "critic_temperature=.nan",
+        "tau=1e400",
+        "rounds=1e308",
+        "hidden_sizes=100000,100000",
+        "task=/abs/path",
+        "task=../up",
+        "client_mix={../x: 2}",
+    ],
+)
 def test_non_finite_absurd_or_path_like_values_are_config_errors(override):
     with pytest.raises(ConfigError, match=override.split("=")[0]):
         load_config(None, [override])
 
 
 # --- the strategy: names are not trusted, nor sizes the server knows ------------------------------------
+
 
 def test_two_nodes_claiming_one_name_get_two_columns(tmp_path):
     strategy = make_strategy(tmp_path)
@@ -153,13 +165,15 @@ def test_a_size_that_differs_from_the_partition_is_dropped(tmp_path):
     strategy = make_strategy(tmp_path)
     strategy.server.known_sizes = {"honest": 100, "liar": 100}
     actor, critic = initial_vectors(SPEC, 1)
-    strategy.aggregate_fit(1, [reply("honest", actor, critic, 1.0, size=100),
-                               reply("liar", actor * 0, critic, 1.0, size=10**12)], [])
+    strategy.aggregate_fit(
+        1, [reply("honest", actor, critic, 1.0, size=100), reply("liar", actor * 0, critic, 1.0, size=10**12)], []
+    )
     row = strategy.server.recorder.rows[-1]
     assert row["clients_used"] == 1 and row["dropped_clients"] == "liar"
 
 
 # --- failures that fail --------------------------------------------------------------------------------
+
 
 def test_non_finite_weights_fail_the_run_with_a_summary_instead_of_a_nan_model(tmp_path):
     strategy = make_strategy(tmp_path, actor_temperature=1e308)
@@ -191,8 +205,10 @@ def test_the_cli_exits_non_zero_for_a_failed_run(tmp_path, capsys):
 
 
 def test_the_summary_names_a_client_that_never_took_part(tmp_path):
-    config = load_config(None, ["task=pendulum", "rounds=1", "hidden_sizes=8,8", "final_eval_episodes=1",
-                                "client_mix={expert: 1, random: 1}"])
+    config = load_config(
+        None,
+        ["task=pendulum", "rounds=1", "hidden_sizes=8,8", "final_eval_episodes=1", "client_mix={expert: 1, random: 1}"],
+    )
     spec = get_task("pendulum").model_spec(config.hidden_sizes)
     recorder = RunRecorder(tmp_path, config, (-1200.0, -150.0), {"client-000": "expert", "client-001": "random"})
     server = FederatedServer(config, get_task("pendulum"), spec, recorder, *initial_vectors(spec, 0))
@@ -206,13 +222,19 @@ def to_report(name, actor, critic, spec):
     from common.algorithm.report import ClientReport, LocalMetrics, LocalUpdate
 
     metrics = LocalMetrics(1.0, 0.0, 1.0, 1, 0.0, 0.0, 0.0, 1.0)
-    return ClientReport(name, 100, LocalUpdate(actor, critic, metrics), spec.actor_fingerprint(),
-                        spec.critic_fingerprint())
+    return ClientReport(
+        name, 100, LocalUpdate(actor, critic, metrics), spec.actor_fingerprint(), spec.critic_fingerprint()
+    )
 
 
 def test_unreadable_client_files_are_one_line_before_the_federation_starts(tmp_path, capsys):
-    sets = ["task=pendulum", "client_mix={expert: 2}", "transitions_per_client=300", f"data_dir={tmp_path / 'd'}",
-            f"output_dir={tmp_path / 'runs'}"]
+    sets = [
+        "task=pendulum",
+        "client_mix={expert: 2}",
+        "transitions_per_client=300",
+        f"data_dir={tmp_path / 'd'}",
+        f"output_dir={tmp_path / 'runs'}",
+    ]
     partition = ensure_partition(load_config(None, sets), progress=lambda _: None)
     client_dataset_path(partition, 1).write_bytes(b"not a zip")
     assert fedora_main(["run", *[a for s in sets for a in ("--set", s)]]) == 2
@@ -233,20 +255,36 @@ def test_an_unknown_level_fails_before_a_run_directory_exists(tmp_path, capsys):
 
 # --- resume and run directories -----------------------------------------------------------------------
 
+
 def test_a_run_checkpointed_but_not_summarised_after_its_last_round_finishes_on_resume(tmp_path):
-    config = load_config(None, ["task=pendulum", "rounds=2", "hidden_sizes=8,8", "final_eval_episodes=1",
-                                "client_mix={expert: 1, random: 1}", f"data_dir={tmp_path / 'd'}"])
+    config = load_config(
+        None,
+        [
+            "task=pendulum",
+            "rounds=2",
+            "hidden_sizes=8,8",
+            "final_eval_episodes=1",
+            "client_mix={expert: 1, random: 1}",
+            f"data_dir={tmp_path / 'd'}",
+        ],
+    )
     run_dir = tmp_path / "run"
     config_file = write_resolved_config(run_dir, config)
     spec = get_task("pendulum").model_spec(config.hidden_sizes)
     recorder = RunRecorder(run_dir, config, (-1200.0, -150.0))
     FederatedServer(config, get_task("pendulum"), spec, recorder, *initial_vectors(spec, 0)).complete_round(
-        1, [], [], 1.0)
+        1, [], [], 1.0
+    )
     save_checkpoint(run_dir, 2, *initial_vectors(spec, 1), (spec.actor_fingerprint(), spec.critic_fingerprint()))
     recorder.rows.append({"round": 2, "actor_weight/client-000": 1.0})  # a round that aggregated, then a crash
     recorder._write_csv()
-    context = Context(run_id=1, node_id=0, node_config={}, state=RecordDict(),
-                      run_config={"config-file": str(config_file), "run-dir": str(run_dir)})
+    context = Context(
+        run_id=1,
+        node_id=0,
+        node_config={},
+        state=RecordDict(),
+        run_config={"config-file": str(config_file), "run-dir": str(run_dir)},
+    )
     components = server_fn(context)
     assert components.config.num_rounds == 0
     assert json.loads((run_dir / "summary.json").read_text())["status"] == "finished"
@@ -256,11 +294,26 @@ def test_a_run_checkpointed_but_not_summarised_after_its_last_round_finishes_on_
 def test_every_sampled_client_has_its_message_in_flight_at_once(tmp_path):
     """Flower's legacy server waits for replies in a thread pool sized by the host's CPUs (6 here): the
     ServerApp sizes it to the round, or a 10-client round on a 2-core server runs in two waves."""
-    config = load_config(None, ["task=pendulum", "rounds=1", "hidden_sizes=8,8", "transitions_per_client=50",
-                                "client_mix={expert: 12}", "clients_per_round=11", f"data_dir={tmp_path / 'd'}"])
+    config = load_config(
+        None,
+        [
+            "task=pendulum",
+            "rounds=1",
+            "hidden_sizes=8,8",
+            "transitions_per_client=50",
+            "client_mix={expert: 12}",
+            "clients_per_round=11",
+            f"data_dir={tmp_path / 'd'}",
+        ],
+    )
     run_dir = tmp_path / "run"
-    context = Context(run_id=1, node_id=0, node_config={}, state=RecordDict(),
-                      run_config={"config-file": str(write_resolved_config(run_dir, config)), "run-dir": str(run_dir)})
+    context = Context(
+        run_id=1,
+        node_id=0,
+        node_config={},
+        state=RecordDict(),
+        run_config={"config-file": str(write_resolved_config(run_dir, config)), "run-dir": str(run_dir)},
+    )
     components = server_fn(context)
     assert components.server.max_workers == 11
     assert components.server.strategy.__class__.__name__ == "FedoraStrategy"
@@ -285,8 +338,9 @@ def test_runs_started_in_the_same_second_get_their_own_directories(tmp_path):
 
 
 def test_two_first_use_builds_of_one_partition_both_succeed(tmp_path):
-    config = load_config(None, ["task=pendulum", "client_mix={expert: 2}", "transitions_per_client=200",
-                                f"data_dir={tmp_path}"])
+    config = load_config(
+        None, ["task=pendulum", "client_mix={expert: 2}", "transitions_per_client=200", f"data_dir={tmp_path}"]
+    )
     results, errors = [], []
 
     def build() -> None:
@@ -307,22 +361,50 @@ def test_two_first_use_builds_of_one_partition_both_succeed(tmp_path):
 
 # --- client state is scoped to its run ------------------------------------------------------------------
 
+
 def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settings: str) -> int:
     """One real ClientApp message; returns the rounds the client's saved state has done."""
-    config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=200",
-                                "client_mix={expert: 1}", "hidden_sizes=8,8", "batch_size=64",
-                                f"data_dir={tmp_path / 'data'}", *server_settings])
+    config = load_config(
+        None,
+        [
+            "task=pendulum",
+            "local_epochs=1",
+            "transitions_per_client=200",
+            "client_mix={expert: 1}",
+            "hidden_sizes=8,8",
+            "batch_size=64",
+            f"data_dir={tmp_path / 'data'}",
+            *server_settings,
+        ],
+    )
     partition = ensure_partition(config, progress=lambda _: None)
     spec = ModelSpec(3, 1, 2.0, (8, 8))
-    fit_ins = FitIns(ndarrays_to_parameters(list(initial_vectors(spec, 0))), {
-        "experiment": to_json(config), "max-action": 2.0, "server-round": 1, "obs-dim": 3, "action-dim": 1,
-        "actor-fingerprint": spec.actor_fingerprint(), "critic-fingerprint": spec.critic_fingerprint(),
-        "run-key": run_key})
+    fit_ins = FitIns(
+        ndarrays_to_parameters(list(initial_vectors(spec, 0))),
+        {
+            "experiment": to_json(config),
+            "max-action": 2.0,
+            "server-round": 1,
+            "obs-dim": 3,
+            "action-dim": 1,
+            "actor-fingerprint": spec.actor_fingerprint(),
+            "critic-fingerprint": spec.critic_fingerprint(),
+            "run-key": run_key,
+        },
+    )
     TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 7, 1
     message = Message(content=fitins_to_recorddict(fit_ins, keep_input=True), dst_node_id=7, message_type="train")
-    context = Context(run_id=1, node_id=7, state=state, run_config={}, node_config={
-        "dataset-path": str(client_dataset_path(partition, 0)), "client-name": "site-a",
-        "state-dir": str(tmp_path / "state")})
+    context = Context(
+        run_id=1,
+        node_id=7,
+        state=state,
+        run_config={},
+        node_config={
+            "dataset-path": str(client_dataset_path(partition, 0)),
+            "client-name": "site-a",
+            "state-dir": str(tmp_path / "state"),
+        },
+    )
     answer = client_app(message, context)
     assert not answer.has_error(), answer.error
     assert len(parameters_to_ndarrays(recorddict_to_fitres(answer.content, keep_input=True).parameters)) == 2
@@ -348,6 +430,7 @@ def test_a_new_run_on_the_same_state_dir_starts_clean_and_a_resumed_one_continue
 
 # --- expected failures of every command are one line ----------------------------------------------------
 
+
 def test_an_output_dir_that_cannot_hold_runs_is_one_line(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     assert fedora_main(["run", "--set", f"output_dir={tmp_path / 'file' / 'runs'}"]) == 2
@@ -355,8 +438,10 @@ def test_an_output_dir_that_cannot_hold_runs_is_one_line(tmp_path, capsys):
 
 
 def test_inspecting_a_partition_built_on_first_use_works(tmp_path, capsys):
-    config = load_config(None, ["task=pendulum", "client_mix={expert: 1, random: 1}",
-                                "transitions_per_client=200", f"data_dir={tmp_path}"])
+    config = load_config(
+        None,
+        ["task=pendulum", "client_mix={expert: 1, random: 1}", "transitions_per_client=200", f"data_dir={tmp_path}"],
+    )
     partition = ensure_partition(config, progress=lambda _: None)
     assert fedora_main(["data", "inspect", str(partition)]) == 0
     shown = capsys.readouterr().out
@@ -376,8 +461,10 @@ def test_hdf5_with_scalar_or_empty_fields_is_one_line(tmp_path, capsys, content)
 
 
 def test_a_size_that_is_not_a_number_is_one_line(tmp_path, capsys):
-    assert fedora_main(["data", "build", "Hopper-v5", "--spec", "random=1", "--size", "abc",
-                        "--out", str(tmp_path / "p")]) == 2
+    assert (
+        fedora_main(["data", "build", "Hopper-v5", "--spec", "random=1", "--size", "abc", "--out", str(tmp_path / "p")])
+        == 2
+    )
     assert "--size 'abc'" in capsys.readouterr().err
 
 
@@ -404,18 +491,22 @@ def test_the_console_keeps_evaluated_rounds_warnings_and_the_end(tmp_path):
 
     stream = io.StringIO()
     console = RunConsole(3, tmp_path / "logs" / "flower.log", stream=stream)
-    for raw in ["\x1b[92mINFO \x1b[0m:      [ROUND 1]", "\x1b[92mINFO \x1b[0m:      configure_fit: strategy sampled 2",
-                "\x1b[92mINFO \x1b[0m:      round   1/3 | w_max 0.5 client-000 | clients 2 | 1.0s",
-                "\x1b[93mWARNING \x1b[0m:   round 2: 1 client(s) failed or timed out: client-001 ()",
-                "\x1b[93mWARNING \x1b[0m:   Since flwr 1.32, default simulated SuperNodes changed from 10 to 2.",
-                "\x1b[92mINFO \x1b[0m:      round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
-                "\x1b[92mINFO \x1b[0m:      final: return 1.0, normalized score 50.0 over 2 episodes"]:
+    for raw in [
+        "\x1b[92mINFO \x1b[0m:      [ROUND 1]",
+        "\x1b[92mINFO \x1b[0m:      configure_fit: strategy sampled 2",
+        "\x1b[92mINFO \x1b[0m:      round   1/3 | w_max 0.5 client-000 | clients 2 | 1.0s",
+        "\x1b[93mWARNING \x1b[0m:   round 2: 1 client(s) failed or timed out: client-001 ()",
+        "\x1b[93mWARNING \x1b[0m:   Since flwr 1.32, default simulated SuperNodes changed from 10 to 2.",
+        "\x1b[92mINFO \x1b[0m:      round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
+        "\x1b[92mINFO \x1b[0m:      final: return 1.0, normalized score 50.0 over 2 episodes",
+    ]:
         console.line(raw)
     console.close()
     assert stream.getvalue().splitlines() == [
         "warning: round 2: 1 client(s) failed or timed out: client-001 ()",
         "round   3/3 | return 1.0  score 50.0 | clients 2 | 1.0s",
-        "final: return 1.0, normalized score 50.0 over 2 episodes"]
+        "final: return 1.0, normalized score 50.0 over 2 episodes",
+    ]
     assert "configure_fit" in (tmp_path / "logs" / "flower.log").read_text()
 
 

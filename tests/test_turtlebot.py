@@ -40,8 +40,9 @@ pytestmark = pytest.mark.xdist_group("test_turtlebot")  # one pytest worker: its
 
 
 def test_straight_step_moves_along_heading():
-    np.testing.assert_allclose(TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0, dt=0.25),
-                               [0.05, 0.0, 0.0])
+    np.testing.assert_allclose(
+        TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0, dt=0.25), [0.05, 0.0, 0.0]
+    )
     np.testing.assert_allclose(TurtleBotNavEnv.kinematics(np.array([0.0, 0.0, 0.0]), 0.2, 0.0), [0.2 * DT, 0.0, 0.0])
 
 

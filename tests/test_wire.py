@@ -19,23 +19,45 @@ from fedora_client.app import app as client_app
 
 
 def test_one_round_sends_only_two_vectors_and_scalars(tmp_path):
-    config = load_config(None, ["task=pendulum", "local_epochs=1", "transitions_per_client=300",
-                                "client_mix={expert: 1}", "hidden_sizes=16,16", "batch_size=64",
-                                f"data_dir={tmp_path}"])
+    config = load_config(
+        None,
+        [
+            "task=pendulum",
+            "local_epochs=1",
+            "transitions_per_client=300",
+            "client_mix={expert: 1}",
+            "hidden_sizes=16,16",
+            "batch_size=64",
+            f"data_dir={tmp_path}",
+        ],
+    )
     partition = ensure_partition(config, progress=lambda _: None)
     dataset_path = client_dataset_path(partition, 0)
     spec = get_task(config.task).model_spec(config.hidden_sizes)
     actor, critic = initial_vectors(spec, 0)
-    fit_ins = FitIns(ndarrays_to_parameters([actor, critic]), {
-        "experiment": to_json(config), "max-action": spec.max_action, "server-round": 1,
-        "obs-dim": spec.obs_dim, "action-dim": spec.action_dim,
-        "actor-fingerprint": spec.actor_fingerprint(), "critic-fingerprint": spec.critic_fingerprint(),
-        "run-key": "0" * 32})
+    fit_ins = FitIns(
+        ndarrays_to_parameters([actor, critic]),
+        {
+            "experiment": to_json(config),
+            "max-action": spec.max_action,
+            "server-round": 1,
+            "obs-dim": spec.obs_dim,
+            "action-dim": spec.action_dim,
+            "actor-fingerprint": spec.actor_fingerprint(),
+            "critic-fingerprint": spec.critic_fingerprint(),
+            "run-key": "0" * 32,
+        },
+    )
     # What the server's and the SuperNode's processes set before they make or handle a message.
     TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 7, 1
     message = Message(content=fitins_to_recorddict(fit_ins, keep_input=True), dst_node_id=7, message_type="train")
-    context = Context(run_id=1, node_id=7, node_config={"dataset-path": str(dataset_path), "client-name": "site-a"},
-                      state=RecordDict(), run_config={})
+    context = Context(
+        run_id=1,
+        node_id=7,
+        node_config={"dataset-path": str(dataset_path), "client-name": "site-a"},
+        state=RecordDict(),
+        run_config={},
+    )
 
     reply = client_app(message, context)
 

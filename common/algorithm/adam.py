@@ -39,17 +39,42 @@ class FusedAdam:
             self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in self.parameters]
         torch._foreach_add_(self.steps, 1)
         grads = cast(list[torch.Tensor], [p.grad for p in self.parameters])  # backward gave each one a grad
-        torch._fused_adam_(self.parameters, grads, self.first, self.second, [],
-                           self.steps, amsgrad=False, lr=self.lr, beta1=BETAS[0], beta2=BETAS[1],
-                           weight_decay=0.0, eps=EPSILON, maximize=False)
+        torch._fused_adam_(
+            self.parameters,
+            grads,
+            self.first,
+            self.second,
+            [],
+            self.steps,
+            amsgrad=False,
+            lr=self.lr,
+            beta1=BETAS[0],
+            beta2=BETAS[1],
+            weight_decay=0.0,
+            eps=EPSILON,
+            maximize=False,
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """``torch.optim.Adam(fused=True).state_dict()``'s layout."""
-        state = {index: {"step": step.clone(), "exp_avg": first.clone(), "exp_avg_sq": second.clone()}
-                 for index, (step, first, second) in enumerate(zip(self.steps, self.first, self.second))}
-        group = {"lr": self.lr, "betas": BETAS, "eps": EPSILON, "weight_decay": 0.0, "amsgrad": False,
-                 "maximize": False, "foreach": None, "capturable": False, "differentiable": False,
-                 "fused": True, "decoupled_weight_decay": False, "params": list(range(len(self.parameters)))}
+        state = {
+            index: {"step": step.clone(), "exp_avg": first.clone(), "exp_avg_sq": second.clone()}
+            for index, (step, first, second) in enumerate(zip(self.steps, self.first, self.second))
+        }
+        group = {
+            "lr": self.lr,
+            "betas": BETAS,
+            "eps": EPSILON,
+            "weight_decay": 0.0,
+            "amsgrad": False,
+            "maximize": False,
+            "foreach": None,
+            "capturable": False,
+            "differentiable": False,
+            "fused": True,
+            "decoupled_weight_decay": False,
+            "params": list(range(len(self.parameters))),
+        }
         return {"state": state, "param_groups": [group]}
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:
@@ -62,11 +87,15 @@ class FusedAdam:
             raise ValueError(f"Adam state for parameters {sorted(state)}; this model has {count}")
         for index, parameter in enumerate(self.parameters):
             if state[index]["exp_avg"].shape != parameter.shape:
-                raise ValueError(f"Adam state of parameter {index} has shape {tuple(state[index]['exp_avg'].shape)};"
-                                 f" the parameter has {tuple(parameter.shape)}")
+                raise ValueError(
+                    f"Adam state of parameter {index} has shape {tuple(state[index]['exp_avg'].shape)};"
+                    f" the parameter has {tuple(parameter.shape)}"
+                )
         # copied into the parameters' own layout: the fused kernel reads raw memory
         self.first = [torch.empty_like(p).copy_(state[i]["exp_avg"]) for i, p in enumerate(self.parameters)]
         self.second = [torch.empty_like(p).copy_(state[i]["exp_avg_sq"]) for i, p in enumerate(self.parameters)]
-        self.steps = [torch.zeros((), dtype=torch.float32, device=p.device).copy_(torch.as_tensor(state[i]["step"]))
-                      for i, p in enumerate(self.parameters)]
+        self.steps = [
+            torch.zeros((), dtype=torch.float32, device=p.device).copy_(torch.as_tensor(state[i]["step"]))
+            for i, p in enumerate(self.parameters)
+        ]
         self.lr = float(saved["param_groups"][0]["lr"])

@@ -13,9 +13,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 
-def client_weights(policy_values: Sequence[float], dataset_sizes: ArrayLike, temperature: float,
-                   weighting: str = "fedora", guard_band: float | None = None,
-                   mean_rewards: Sequence[float] | None = None) -> np.ndarray:
+def client_weights(
+    policy_values: Sequence[float],
+    dataset_sizes: ArrayLike,
+    temperature: float,
+    weighting: str = "fedora",
+    guard_band: float | None = None,
+    mean_rewards: Sequence[float] | None = None,
+) -> np.ndarray:
     """Weights over the clients of one round; ``weighting`` picks FEDORA's rule, a FedAvg baseline or a
     reward-based rule (``mean_rewards``: each client's R_i).
 
@@ -37,8 +42,10 @@ def client_weights(policy_values: Sequence[float], dataset_sizes: ArrayLike, tem
             raise ValueError(f"weighting {weighting!r} needs one mean reward per client")
         return reward_weights(np.asarray(mean_rewards, dtype=np.float64), weighting)
     if weighting != "fedora":
-        raise ValueError(f"unknown weighting {weighting!r}; expected fedora, dataset-size, uniform, "
-                         "reward-average or reward-normalized")
+        raise ValueError(
+            f"unknown weighting {weighting!r}; expected fedora, dataset-size, uniform, "
+            "reward-average or reward-normalized"
+        )
     scores = temperature * np.asarray(policy_values, dtype=np.float64)
     if guard_band is not None:
         scores = clip_to_median_band(scores, guard_band)

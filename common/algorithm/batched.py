@@ -59,8 +59,10 @@ class StackedMLP:
         return x
 
     def clone(self, requires_grad: bool = False) -> StackedMLP:
-        return StackedMLP([w.detach().clone().requires_grad_(requires_grad) for w in self.weights],
-                          [b.detach().clone().requires_grad_(requires_grad) for b in self.biases])
+        return StackedMLP(
+            [w.detach().clone().requires_grad_(requires_grad) for w in self.weights],
+            [b.detach().clone().requires_grad_(requires_grad) for b in self.biases],
+        )
 
     @torch.no_grad()
     def copy_(self, other: StackedMLP, members: torch.Tensor | None = None) -> None:
@@ -77,8 +79,13 @@ class StackedAdam:
     :class:`FusedAdam`) over each member's views, so a member's update is its single learner's, and a member
     left out of a step does not move."""
 
-    def __init__(self, parameters: list[torch.Tensor], lr: float, steps: list[torch.Tensor],
-                 moments: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+    def __init__(
+        self,
+        parameters: list[torch.Tensor],
+        lr: float,
+        steps: list[torch.Tensor],
+        moments: list[tuple[torch.Tensor, torch.Tensor]],
+    ) -> None:
         self.parameters, self.lr, self.steps, self.moments = parameters, lr, steps, moments  # steps: M 0-d float32
 
     @torch.no_grad()
@@ -89,39 +96,65 @@ class StackedAdam:
         torch._foreach_add_(steps, 1)
         views: tuple[list[torch.Tensor], ...] = ([], [], [], [], [])
         for parameter, (first, second) in zip(self.parameters, self.moments):
+            assert parameter.grad is not None, "a stacked parameter without a gradient: step() before backward()"
             gradient = parameter.grad.contiguous()  # the kernel reads raw memory, in the parameter's layout
             for m, step in zip(chosen, steps):
                 for view, tensor in zip(views, (parameter[m], gradient[m], first[m], second[m], step)):
                     view.append(tensor)
             parameter.grad = None
         weights, gradients, firsts, seconds, counts = views
-        torch._fused_adam_(weights, gradients, firsts, seconds, [], counts, amsgrad=False, lr=self.lr,
-                           beta1=BETAS[0], beta2=BETAS[1], weight_decay=0.0, eps=EPSILON, maximize=False)
+        torch._fused_adam_(
+            weights,
+            gradients,
+            firsts,
+            seconds,
+            [],
+            counts,
+            amsgrad=False,
+            lr=self.lr,
+            beta1=BETAS[0],
+            beta2=BETAS[1],
+            weight_decay=0.0,
+            eps=EPSILON,
+            maximize=False,
+        )
 
 
 class BatchedLearner:
     """The local update of C clients at once; see the module docstring."""
 
-    def __init__(self, spec: ModelSpec, objective: LocalObjective, datasets: Sequence[TransitionDataset],
-                 actor_lr: float, critic_lr: float, device: torch.device, seeds: Sequence[int],
-                 states: Sequence[dict[str, Any] | None] | None = None, precision: str = "fp32") -> None:
+    def __init__(
+        self,
+        spec: ModelSpec,
+        objective: LocalObjective,
+        datasets: Sequence[TransitionDataset],
+        actor_lr: float,
+        critic_lr: float,
+        device: torch.device,
+        seeds: Sequence[int],
+        states: Sequence[dict[str, Any] | None] | None = None,
+        precision: str = "fp32",
+    ) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"precision {precision!r}; expected one of {', '.join(PRECISIONS)}")
         self.spec, self.objective, self.device, self.precision = spec, objective, device, precision
         self.count = len(datasets)
         self.action_scale = spec.action_scale().to(device)
         self.actor_lr, self.critic_lr = actor_lr, critic_lr
-        states = list(states) if states is not None else [None] * self.count
+        saved = list(states) if states is not None else [None] * self.count
         # A client without saved state starts as its LocalLearner would (same seed, same initial networks).
-        states = [state if state is not None else
-                  LocalLearner(spec, objective, dataset, actor_lr, critic_lr, device, seed).state_dict()
-                  for state, dataset, seed in zip(states, datasets, seeds)]
+        starts = [
+            state
+            if state is not None
+            else LocalLearner(spec, objective, dataset, actor_lr, critic_lr, device, seed).state_dict()
+            for state, dataset, seed in zip(saved, datasets, seeds)
+        ]
         self.dataset_sizes = [len(d) for d in datasets]
         self.sizes = torch.tensor(self.dataset_sizes, device=device)
         self.mean_rewards = [float(np.mean(d.rewards, dtype=np.float64)) for d in datasets]
         self.rows, self.split = _stack_rows(datasets, device)
         self.observations = self.rows[:, :, : spec.obs_dim]
-        self.load_state_dicts(states)
+        self.load_state_dicts(starts)
 
     # --- state: LocalLearner's state_dict, one per client ---
 
@@ -142,8 +175,9 @@ class BatchedLearner:
             generator.set_state(state["generator"])
             self.generators.append(generator)
         self.decay = [float(s["decay"]) for s in states]  # Python floats, as LocalLearner keeps them
-        self.optimizer_groups = [(s["actor_optimizer"]["param_groups"], s["critic_optimizer"]["param_groups"])
-                                 for s in states]
+        self.optimizer_groups = [
+            (s["actor_optimizer"]["param_groups"], s["critic_optimizer"]["param_groups"]) for s in states
+        ]
         self.total_steps = [int(s["total_steps"]) for s in states]
         self.rounds_done = [int(s["rounds_done"]) for s in states]
         self.has_previous_actor = torch.tensor([bool(s["has_previous_actor"]) for s in states], device=device)
@@ -169,8 +203,9 @@ class BatchedLearner:
 
     # --- one federation round for all C clients (Algorithm 1) ---
 
-    def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
-                  local_steps: Sequence[int]) -> list[LocalUpdate]:
+    def run_round(
+        self, federated_actor: np.ndarray, federated_critic: np.ndarray | None, local_steps: Sequence[int]
+    ) -> list[LocalUpdate]:
         """Each client starts from pi_fed (and Q_fed unless the critic stays local), trains its own K, is
         measured and decays, exactly as :meth:`LocalLearner.run_round`. The vectors are one pi_fed (Q_fed)
         for every client, [n], or one per client, [C, n], when the clients belong to different federations
@@ -178,13 +213,25 @@ class BatchedLearner:
         first_round = torch.tensor([done == 0 for done in self.rounds_done], device=self.device)
         _fill_actor(self.federated_actor, federated_actor, self.device)
         personal = self.objective.personal_actor_layers
-        keep = [(w.detach().clone(), b.detach().clone()) for w, b in
-                zip(self.actor.weights[len(self.actor.weights) - personal:],
-                    self.actor.biases[len(self.actor.biases) - personal:])] if personal else []
+        keep = (
+            [
+                (w.detach().clone(), b.detach().clone())
+                for w, b in zip(
+                    self.actor.weights[len(self.actor.weights) - personal :],
+                    self.actor.biases[len(self.actor.biases) - personal :],
+                )
+            ]
+            if personal
+            else []
+        )
         self.actor.copy_(self.federated_actor)
         for (weight, bias), (kept_weight, kept_bias) in zip(
-                zip(self.actor.weights[len(self.actor.weights) - personal:],
-                    self.actor.biases[len(self.actor.biases) - personal:]), keep):
+            zip(
+                self.actor.weights[len(self.actor.weights) - personal :],
+                self.actor.biases[len(self.actor.biases) - personal :],
+            ),
+            keep,
+        ):
             with torch.no_grad():  # HDAFL: the client-specific last layers keep their local weights after round 1
                 weight.copy_(torch.where(first_round.view(-1, 1, 1), weight, kept_weight))
                 bias.copy_(torch.where(first_round.view(-1, 1, 1), bias, kept_bias))
@@ -202,10 +249,14 @@ class BatchedLearner:
         for client in range(self.count):
             self.decay[client] = decayed(self.objective, self.decay[client], federated_values[client], values[client])
             self.rounds_done[client] += 1
-            metrics = LocalMetrics(policy_value=values[client], federated_policy_value=federated_values[client],
-                                   local_decay=self.decay[client], local_steps=int(local_steps[client]),
-                                   dataset_mean_reward=self.mean_rewards[client],
-                                   **{name: values_[client] for name, values_ in losses.items()})
+            metrics = LocalMetrics(
+                policy_value=values[client],
+                federated_policy_value=federated_values[client],
+                local_decay=self.decay[client],
+                local_steps=int(local_steps[client]),
+                dataset_mean_reward=self.mean_rewards[client],
+                **{name: values_[client] for name, values_ in losses.items()},
+            )
             updates.append(LocalUpdate(_pack_actor(self.actor, client), _pack_critic(self.critic, client), metrics))
         self.previous_actor.copy_(self.actor)
         self.has_previous_actor[:] = True
@@ -225,10 +276,14 @@ class BatchedLearner:
     def train(self, steps: list[int]) -> dict[str, list[float]]:
         objective = self.objective
         with torch.no_grad(), self.autocast():  # pi_fed and pi_prev are fixed for the round: evaluate them once
-            federated_actions = (self.act(self.federated_actor, self.observations)
-                                 if objective.federated_proximal > 0 else None)
-            previous_actions = (self.act(self.previous_actor, self.observations)
-                                if objective.previous_proximal > 0 and bool(self.has_previous_actor.any()) else None)
+            federated_actions = (
+                self.act(self.federated_actor, self.observations) if objective.federated_proximal > 0 else None
+            )
+            previous_actions = (
+                self.act(self.previous_actor, self.observations)
+                if objective.previous_proximal > 0 and bool(self.has_previous_actor.any())
+                else None
+            )
         critic_totals = torch.zeros(self.count, device=self.device)
         actor_totals = torch.zeros(2, self.count, device=self.device)  # actor loss, bc loss
         actor_updates = torch.zeros(self.count, device=self.device)
@@ -242,14 +297,21 @@ class BatchedLearner:
         for step, (active, update) in enumerate(zip(active_schedule, update_schedule)):
             indices = self.sample_indices(active)
             rows = self.rows[clients[:, None], indices]
-            s, a, r, s2, done = torch.split(rows, self.split, dim=2)
+            s, a, r, s2, done = torch.split(rows, list(self.split), dim=2)
             active_mask = active_masks[step]
             critic_loss = self.critic_step(s, a, r.squeeze(2), s2, done.squeeze(2), active, active_mask)
             critic_totals += torch.where(active_mask, critic_loss, 0.0)
             if any(update):
                 update_mask = update_masks[step]
-                actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
-                                                      _rows(previous_actions, indices), decay, update, update_mask)
+                actor_loss, bc_loss = self.actor_step(
+                    s,
+                    a,
+                    _rows(federated_actions, indices),
+                    _rows(previous_actions, indices),
+                    decay,
+                    update,
+                    update_mask,
+                )
                 actor_totals += torch.where(update_mask, torch.stack([actor_loss, bc_loss]), 0.0)
                 actor_updates += update_mask
                 self.soft_update_targets(update_mask)
@@ -264,8 +326,10 @@ class BatchedLearner:
         (TD3's delay counts each client's own total steps, across rounds)."""
         delay = self.objective.policy_delay
         active = [[step < count for count in steps] for step in range(max(steps, default=0))]
-        update = [[on and (done + step + 1) % delay == 0 for on, done in zip(row, self.total_steps)]
-                  for step, row in enumerate(active)]
+        update = [
+            [on and (done + step + 1) % delay == 0 for on, done in zip(row, self.total_steps)]
+            for step, row in enumerate(active)
+        ]
         return active, update
 
     def sample_indices(self, active: list[bool]) -> torch.Tensor:
@@ -274,26 +338,48 @@ class BatchedLearner:
         rows = []
         for client, generator in enumerate(self.generators):
             if active[client]:
-                rows.append(torch.randint(self.dataset_sizes[client], (batch,), generator=generator, device=self.device))
+                rows.append(
+                    torch.randint(self.dataset_sizes[client], (batch,), generator=generator, device=self.device)
+                )
             else:
                 rows.append(torch.zeros(batch, dtype=torch.long, device=self.device))
         return torch.stack(rows)
 
     def target_noise(self, active: list[bool]) -> torch.Tensor:
         shape = (self.objective.batch_size, self.spec.action_dim)
-        return torch.stack([torch.randn(shape, generator=generator, device=self.device) if active[client]
-                            else torch.zeros(shape, device=self.device)
-                            for client, generator in enumerate(self.generators)])
+        return torch.stack(
+            [
+                torch.randn(shape, generator=generator, device=self.device)
+                if active[client]
+                else torch.zeros(shape, device=self.device)
+                for client, generator in enumerate(self.generators)
+            ]
+        )
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor, active: list[bool]) -> torch.Tensor:
         with self.autocast():
-            return critic_target(self.objective, self.action_scale, r, s2, done, self.target_noise(active),
-                                 functools.partial(self.act, self.target_actor),
-                                 functools.partial(self.twin, self.target_critic),
-                                 functools.partial(self.twin, self.federated_critic))
+            return critic_target(
+                self.objective,
+                self.action_scale,
+                r,
+                s2,
+                done,
+                self.target_noise(active),
+                functools.partial(self.act, self.target_actor),
+                functools.partial(self.twin, self.target_critic),
+                functools.partial(self.twin, self.federated_critic),
+            )
 
-    def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor,
-                    active: list[bool], active_mask: torch.Tensor) -> torch.Tensor:
+    def critic_step(
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        s2: torch.Tensor,
+        done: torch.Tensor,
+        active: list[bool],
+        active_mask: torch.Tensor,
+    ) -> torch.Tensor:
         with torch.no_grad():
             target = self.critic_target(r, s2, done, active)
         with self.autocast():
@@ -302,15 +388,23 @@ class BatchedLearner:
         self.critic_optimizer.step(None if all(active) else _members(active, 2))
         return losses.detach()
 
-    def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None, decay: torch.Tensor, chosen: list[bool],
-                   update: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def actor_step(
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor,
+        federated_actions: torch.Tensor | None,
+        previous_actions: torch.Tensor | None,
+        decay: torch.Tensor,
+        chosen: list[bool],
+        update: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Each client's actor loss (no gradient reaches the critic); only the clients in ``update`` step."""
         with self.autocast():
             actions = self.act(self.actor, s)
             q = self.q1(self.critic, s, actions)
-        losses, bc = actor_loss(self.objective, actions, q, a, decay, federated_actions, previous_actions,
-                                self.has_previous_actor)
+        losses, bc = actor_loss(
+            self.objective, actions, q, a, decay, federated_actions, previous_actions, self.has_previous_actor
+        )
         torch.where(update, losses, 0.0).sum().backward()
         self.actor_optimizer.step(None if all(chosen) else _members(chosen, 1))
         return losses.detach(), bc.detach()
@@ -318,8 +412,10 @@ class BatchedLearner:
     @torch.no_grad()
     def soft_update_targets(self, update: torch.Tensor) -> None:
         tau = self.objective.tau
-        for online, target, members in ((self.actor, self.target_actor, update),
-                                        (self.critic, self.target_critic, update.repeat_interleave(2))):
+        for online, target, members in (
+            (self.actor, self.target_actor, update),
+            (self.critic, self.target_critic, update.repeat_interleave(2)),
+        ):
             weight = (tau * members.to(torch.float32)).view(-1, 1, 1)
             for mine, theirs in zip(target.parameters(), online.parameters()):
                 mine.lerp_(theirs, weight)
@@ -354,6 +450,7 @@ class BatchedLearner:
 
 # --- conversions between LocalLearner's per-client modules and the stacked tensors ---
 
+
 def _members(clients: list[bool], rows: int) -> list[int]:
     """The member-axis indices of the clients marked True, each client owning ``rows`` members."""
     return [rows * client + row for client, on in enumerate(clients) if on for row in range(rows)]
@@ -372,8 +469,16 @@ def _stack_rows(datasets: Sequence[TransitionDataset], device: torch.device) -> 
     width = 2 * first.obs_dim + first.action_dim + 2
     rows = torch.zeros(len(datasets), largest, width, device=device)
     for client, dataset in enumerate(datasets):
-        table = np.concatenate([dataset.observations, dataset.actions, dataset.rewards[:, None],
-                                dataset.next_observations, dataset.terminals[:, None]], axis=1)
+        table = np.concatenate(
+            [
+                dataset.observations,
+                dataset.actions,
+                dataset.rewards[:, None],
+                dataset.next_observations,
+                dataset.terminals[:, None],
+            ],
+            axis=1,
+        )
         rows[client, : len(dataset)] = torch.as_tensor(table, dtype=torch.float32)
     return rows, (first.obs_dim, first.action_dim, 1, first.obs_dim, 1)
 
@@ -382,24 +487,28 @@ def _linear_keys(state: dict[str, torch.Tensor]) -> list[str]:
     return sorted({key.rsplit(".", 1)[0] for key in state}, key=lambda k: int(k.split(".")[-1]))
 
 
-def _stack_actor(states: list[dict[str, torch.Tensor]], device: torch.device,
-                 requires_grad: bool = False) -> StackedMLP:
+def _stack_actor(
+    states: list[dict[str, torch.Tensor]], device: torch.device, requires_grad: bool = False
+) -> StackedMLP:
     """nn.Linear weights are [out, in]: stacked transposed, [C, in, out]."""
     layers = _linear_keys(states[0])
     weights = [torch.stack([s[f"{k}.weight"].t() for s in states]).to(device).contiguous() for k in layers]
     biases = [torch.stack([s[f"{k}.bias"][None] for s in states]).to(device) for k in layers]
-    return StackedMLP([w.requires_grad_(requires_grad) for w in weights],
-                      [b.requires_grad_(requires_grad) for b in biases])
+    return StackedMLP(
+        [w.requires_grad_(requires_grad) for w in weights], [b.requires_grad_(requires_grad) for b in biases]
+    )
 
 
-def _stack_critic(states: list[dict[str, torch.Tensor]], device: torch.device,
-                  requires_grad: bool = False) -> StackedMLP:
+def _stack_critic(
+    states: list[dict[str, torch.Tensor]], device: torch.device, requires_grad: bool = False
+) -> StackedMLP:
     """EnsembleLinear weights are [2, in, out] per client: stacked as [2C, in, out]."""
     layers = _linear_keys(states[0])
     weights = [torch.cat([s[f"{k}.weight"] for s in states]).to(device).contiguous() for k in layers]
     biases = [torch.cat([s[f"{k}.bias"] for s in states]).to(device).contiguous() for k in layers]
-    return StackedMLP([w.requires_grad_(requires_grad) for w in weights],
-                      [b.requires_grad_(requires_grad) for b in biases])
+    return StackedMLP(
+        [w.requires_grad_(requires_grad) for w in weights], [b.requires_grad_(requires_grad) for b in biases]
+    )
 
 
 def _actor_state(actor: StackedMLP, client: int) -> dict[str, torch.Tensor]:
@@ -413,8 +522,8 @@ def _actor_state(actor: StackedMLP, client: int) -> dict[str, torch.Tensor]:
 def _critic_state(critic: StackedMLP, client: int) -> dict[str, torch.Tensor]:
     state = {}
     for index, (weight, bias) in enumerate(zip(critic.weights, critic.biases)):
-        state[f"layers.{index}.weight"] = weight[2 * client: 2 * client + 2].detach().cpu().clone()
-        state[f"layers.{index}.bias"] = bias[2 * client: 2 * client + 2].detach().cpu().clone()
+        state[f"layers.{index}.weight"] = weight[2 * client : 2 * client + 2].detach().cpu().clone()
+        state[f"layers.{index}.bias"] = bias[2 * client : 2 * client + 2].detach().cpu().clone()
     return state
 
 
@@ -434,9 +543,9 @@ def _fill_actor(actor: StackedMLP, vectors: np.ndarray, device: torch.device) ->
     members = source.shape[0]
     for weight, bias in zip(actor.weights, actor.biases):
         count = weight.shape[1] * weight.shape[2]  # nn.Linear's [out, in], stacked transposed as [in, out]
-        weight.copy_(source[:, offset: offset + count].view(members, weight.shape[2], weight.shape[1]).transpose(1, 2))
+        weight.copy_(source[:, offset : offset + count].view(members, weight.shape[2], weight.shape[1]).transpose(1, 2))
         offset += count
-        bias.copy_(source[:, offset: offset + bias.shape[2]].view(members, 1, -1))
+        bias.copy_(source[:, offset : offset + bias.shape[2]].view(members, 1, -1))
         offset += bias.shape[2]
 
 
@@ -449,9 +558,10 @@ def _fill_critic(critic: StackedMLP, vectors: np.ndarray, device: torch.device) 
         clients, (inputs, outputs) = weight.shape[0] // 2, weight.shape[1:]
         count = 2 * inputs * outputs
         weight.view(clients, 2, inputs, outputs).copy_(
-            source[:, offset: offset + count].view(members, 2, inputs, outputs))
+            source[:, offset : offset + count].view(members, 2, inputs, outputs)
+        )
         offset += count
-        bias.view(clients, 2, 1, outputs).copy_(source[:, offset: offset + 2 * outputs].view(members, 2, 1, outputs))
+        bias.view(clients, 2, 1, outputs).copy_(source[:, offset : offset + 2 * outputs].view(members, 2, 1, outputs))
         offset += 2 * outputs
 
 
@@ -470,22 +580,29 @@ def _stack_adam(net: StackedMLP, states: list[dict[str, Any]], lr: float, rows: 
         firsts, seconds = [], []
         for client, state in enumerate(states):
             saved = state["state"].get(index)
-            shape = parameter[rows * client: rows * client + rows].shape
+            shape = parameter[rows * client : rows * client + rows].shape
             if saved is None:
                 firsts.append(torch.zeros(shape))
                 seconds.append(torch.zeros(shape))
             else:
                 first, second = saved["exp_avg"], saved["exp_avg_sq"]
                 if rows == 1:  # the actor: nn.Linear's [out, in] weights and [out] biases, stacked as [1, in, out]
-                    first, second = (first.t()[None], second.t()[None]) if index % 2 == 0 else \
-                        (first[None, None], second[None, None])
+                    first, second = (
+                        (first.t()[None], second.t()[None])
+                        if index % 2 == 0
+                        else (first[None, None], second[None, None])
+                    )
                 firsts.append(first)
                 seconds.append(second)
-        moments.append((torch.cat(firsts).to(parameter.device).contiguous(),
-                        torch.cat(seconds).to(parameter.device).contiguous()))
+        moments.append(
+            (torch.cat(firsts).to(parameter.device).contiguous(), torch.cat(seconds).to(parameter.device).contiguous())
+        )
     device = parameters[0].device
-    steps = [torch.tensor(float(state["state"][0]["step"]) if 0 in state["state"] else 0.0, device=device)
-             for state in states for _ in range(rows)]
+    steps = [
+        torch.tensor(float(state["state"][0]["step"]) if 0 in state["state"] else 0.0, device=device)
+        for state in states
+        for _ in range(rows)
+    ]
     return StackedAdam(parameters, lr, steps, moments)
 
 
@@ -496,11 +613,17 @@ def _adam_state(optimizer: StackedAdam, client: int, rows: int, groups: list[dic
     if step > 0:
         for index, (first, second) in enumerate(optimizer.moments):
             if rows == 1:  # the actor: back to nn.Linear's [out, in] weights and [out] biases
-                first_c, second_c = ((first[client].t(), second[client].t()) if index % 2 == 0
-                                     else (first[client, 0], second[client, 0]))
+                first_c, second_c = (
+                    (first[client].t(), second[client].t()) if index % 2 == 0 else (first[client, 0], second[client, 0])
+                )
             else:
-                first_c, second_c = first[rows * client: rows * client + rows], second[rows * client: rows * client + rows]
-            state[index] = {"step": torch.tensor(step),  # contiguous: the fused Adam kernel reads raw memory
-                            "exp_avg": first_c.detach().cpu().contiguous().clone(),
-                            "exp_avg_sq": second_c.detach().cpu().contiguous().clone()}
+                first_c, second_c = (
+                    first[rows * client : rows * client + rows],
+                    second[rows * client : rows * client + rows],
+                )
+            state[index] = {
+                "step": torch.tensor(step),  # contiguous: the fused Adam kernel reads raw memory
+                "exp_avg": first_c.detach().cpu().contiguous().clone(),
+                "exp_avg_sq": second_c.detach().cpu().contiguous().clone(),
+            }
     return {"state": state, "param_groups": [dict(group) for group in groups]}

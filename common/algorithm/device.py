@@ -9,8 +9,10 @@ from pathlib import Path
 
 import torch
 
-BF16_EMULATED = ("warning: precision bf16 on a device without native bfloat16 (a CPU without AVX512-BF16 or AMX): "
-                 "its matmuls run emulated, many times slower than fp32")
+BF16_EMULATED = (
+    "warning: precision bf16 on a device without native bfloat16 (a CPU without AVX512-BF16 or AMX): "
+    "its matmuls run emulated, many times slower than fp32"
+)
 
 
 # glibc's mallopt parameters (malloc.h)

@@ -40,14 +40,17 @@ class ModelSpec:
     action_high: tuple[float, ...] | None = None
 
     @classmethod
-    def bounded(cls, obs_dim: int, low: Sequence[float], high: Sequence[float],
-                hidden_sizes: tuple[int, ...]) -> ModelSpec:
+    def bounded(
+        cls, obs_dim: int, low: Sequence[float], high: Sequence[float], hidden_sizes: tuple[int, ...]
+    ) -> ModelSpec:
         """The spec for the box [low, high]; a symmetric box with one bound is the scalar ``max_action`` spec
         (the same networks, numbers and fingerprints as always)."""
         low_t, high_t = tuple(float(v) for v in low), tuple(float(v) for v in high)
         if len(low_t) != len(high_t) or not low_t or any(not lo < hi for lo, hi in zip(low_t, high_t)):
-            raise ValueError(f"action bounds low={list(low_t)}, high={list(high_t)}: expected two lists of one "
-                             "length with low < high on every dimension")
+            raise ValueError(
+                f"action bounds low={list(low_t)}, high={list(high_t)}: expected two lists of one "
+                "length with low < high on every dimension"
+            )
         max_action = max(max(abs(v) for v in low_t), max(abs(v) for v in high_t))
         if all(lo == -max_action and hi == max_action for lo, hi in zip(low_t, high_t)):
             return cls(obs_dim, len(low_t), max_action, tuple(hidden_sizes))
@@ -64,19 +67,24 @@ class ModelSpec:
         return ActionScale(self.max_action, self.action_low, self.action_high)
 
     def actor(self) -> Actor:
-        return Actor(self.obs_dim, self.action_dim, self.hidden_sizes, self.max_action, self.action_low,
-                     self.action_high)
+        return Actor(
+            self.obs_dim, self.action_dim, self.hidden_sizes, self.max_action, self.action_low, self.action_high
+        )
 
     def critic(self) -> TwinCritic:
         return TwinCritic(self.obs_dim, self.action_dim, self.hidden_sizes)
 
     def actor_fingerprint(self) -> str:
-        return layout_fingerprint("actor", self.obs_dim, self.action_dim, self.hidden_sizes, self.actor()) + \
-            self._bounds_tag()
+        return (
+            layout_fingerprint("actor", self.obs_dim, self.action_dim, self.hidden_sizes, self.actor())
+            + self._bounds_tag()
+        )
 
     def critic_fingerprint(self) -> str:
-        return layout_fingerprint("critic", self.obs_dim, self.action_dim, self.hidden_sizes, self.critic()) + \
-            self._bounds_tag()
+        return (
+            layout_fingerprint("critic", self.obs_dim, self.action_dim, self.hidden_sizes, self.critic())
+            + self._bounds_tag()
+        )
 
     def _bounds_tag(self) -> str:
         """Per-dimension bounds change what the networks mean, so both ends must agree on them too; the
@@ -97,17 +105,24 @@ class DeviceDataset:
     """D_i as one [N, width] tensor on the training device; sampling never leaves the device. Batches are
     uniform with replacement, or drawn with ``probabilities`` (one per transition) when given."""
 
-    def __init__(self, dataset: TransitionDataset, device: torch.device,
-                 probabilities: np.ndarray | None = None) -> None:
+    def __init__(
+        self, dataset: TransitionDataset, device: torch.device, probabilities: np.ndarray | None = None
+    ) -> None:
         self.obs_dim, self.action_dim = dataset.obs_dim, dataset.action_dim
         rows = np.concatenate(
-            [dataset.observations, dataset.actions, dataset.rewards[:, None],
-             dataset.next_observations, dataset.terminals[:, None]], axis=1
+            [
+                dataset.observations,
+                dataset.actions,
+                dataset.rewards[:, None],
+                dataset.next_observations,
+                dataset.terminals[:, None],
+            ],
+            axis=1,
         )
         self.rows = torch.as_tensor(rows, dtype=torch.float32, device=device)
         self.observations = self.rows[:, : self.obs_dim]
         self.size = int(self.rows.shape[0])
-        self.split = (self.obs_dim, self.action_dim, 1, self.obs_dim, 1)
+        self.split = [self.obs_dim, self.action_dim, 1, self.obs_dim, 1]
         self.mean_reward = float(np.mean(dataset.rewards, dtype=np.float64))
         if probabilities is not None and probabilities.shape != (self.size,):
             raise ValueError(f"probabilities: expected one per transition ({self.size}), got {probabilities.shape}")
@@ -126,9 +141,17 @@ class DeviceDataset:
 class LocalLearner:
     """Client i's actor, critic, targets and optimisers, and the state FEDORA keeps across rounds."""
 
-    def __init__(self, spec: ModelSpec, objective: LocalObjective, dataset: TransitionDataset,
-                 actor_lr: float, critic_lr: float, device: torch.device, seed: int,
-                 sampling_probabilities: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        spec: ModelSpec,
+        objective: LocalObjective,
+        dataset: TransitionDataset,
+        actor_lr: float,
+        critic_lr: float,
+        device: torch.device,
+        seed: int,
+        sampling_probabilities: np.ndarray | None = None,
+    ) -> None:
         if dataset.obs_dim != spec.obs_dim or dataset.action_dim != spec.action_dim:
             raise ValueError(
                 f"dataset has obs_dim={dataset.obs_dim}, action_dim={dataset.action_dim}; "
@@ -158,8 +181,9 @@ class LocalLearner:
 
     # --- one federation round (Algorithm 1) ---
 
-    def run_round(self, federated_actor: np.ndarray, federated_critic: np.ndarray | None,
-                  local_steps: int) -> LocalUpdate:
+    def run_round(
+        self, federated_actor: np.ndarray, federated_critic: np.ndarray | None, local_steps: int
+    ) -> LocalUpdate:
         """Start from pi_fed (and Q_fed unless the critic stays local), train, measure, decay."""
         unpack_into(self.federated_actor, federated_actor)
         self.start_actor_from(federated_actor)
@@ -178,9 +202,14 @@ class LocalLearner:
         self.previous_actor.load_state_dict(self.actor.state_dict())
         self.has_previous_actor = True
         self.rounds_done += 1
-        metrics = LocalMetrics(policy_value=policy_value, federated_policy_value=federated_policy_value,
-                               local_decay=self.decay, local_steps=local_steps,
-                               dataset_mean_reward=self.data.mean_reward, **losses)
+        metrics = LocalMetrics(
+            policy_value=policy_value,
+            federated_policy_value=federated_policy_value,
+            local_decay=self.decay,
+            local_steps=local_steps,
+            dataset_mean_reward=self.data.mean_reward,
+            **losses,
+        )
         return LocalUpdate(pack(self.actor), pack(self.critic), metrics)
 
     def start_actor_from(self, federated_actor: np.ndarray) -> None:
@@ -205,8 +234,11 @@ class LocalLearner:
         with torch.no_grad():  # pi_fed and pi_prev are fixed for the round: evaluate them once on D_i
             states = self.data.observations
             federated_actions = self.federated_actor(states) if self.objective.federated_proximal > 0 else None
-            previous_actions = (self.previous_actor(states)
-                                if self.has_previous_actor and self.objective.previous_proximal > 0 else None)
+            previous_actions = (
+                self.previous_actor(states)
+                if self.has_previous_actor and self.objective.previous_proximal > 0
+                else None
+            )
         totals = torch.zeros(3, device=self.device)  # critic loss, actor loss, bc loss
         actor_updates = 0
         for _ in range(steps):
@@ -214,23 +246,35 @@ class LocalLearner:
             totals[0] += self.critic_step(s, a, r, s2, done)
             self.total_steps += 1
             if self.total_steps % self.objective.policy_delay == 0:
-                actor_loss, bc_loss = self.actor_step(s, a, _rows(federated_actions, indices),
-                                                      _rows(previous_actions, indices))
+                actor_loss, bc_loss = self.actor_step(
+                    s, a, _rows(federated_actions, indices), _rows(previous_actions, indices)
+                )
                 totals[1] += actor_loss
                 totals[2] += bc_loss
                 actor_updates += 1
                 self.soft_update_targets()
-        critic_loss, actor_loss, bc_loss = (totals / torch.tensor([max(steps, 1), max(actor_updates, 1),
-                                                                   max(actor_updates, 1)], device=self.device)).tolist()
+        critic_loss, actor_loss, bc_loss = (
+            totals / torch.tensor([max(steps, 1), max(actor_updates, 1), max(actor_updates, 1)], device=self.device)
+        ).tolist()
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "bc_loss": bc_loss}
 
     def critic_target(self, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         noise = torch.randn(s2.shape[0], self.spec.action_dim, generator=self.generator, device=self.device)
-        return critic_target(self.objective, self.action_scale, r, s2, done, noise, self.target_actor,
-                             self.target_critic, self.federated_critic)
+        return critic_target(
+            self.objective,
+            self.action_scale,
+            r,
+            s2,
+            done,
+            noise,
+            self.target_actor,
+            self.target_critic,
+            self.federated_critic,
+        )
 
-    def critic_step(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor,
-                    done: torch.Tensor) -> torch.Tensor:
+    def critic_step(
+        self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s2: torch.Tensor, done: torch.Tensor
+    ) -> torch.Tensor:
         with torch.no_grad():
             target = self.critic_target(r, s2, done)
         loss = critic_loss(self.critic(s, a), target)
@@ -239,14 +283,25 @@ class LocalLearner:
         self.critic_optimizer.step()
         return loss.detach()
 
-    def actor_loss(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def actor_loss(
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor,
+        federated_actions: torch.Tensor | None,
+        previous_actions: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         actions = self.actor(s)
-        return actor_loss(self.objective, actions, self.critic.q1(s, actions), a, self.decay, federated_actions,
-                          previous_actions)
+        return actor_loss(
+            self.objective, actions, self.critic.q1(s, actions), a, self.decay, federated_actions, previous_actions
+        )
 
-    def actor_step(self, s: torch.Tensor, a: torch.Tensor, federated_actions: torch.Tensor | None,
-                   previous_actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def actor_step(
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor,
+        federated_actions: torch.Tensor | None,
+        previous_actions: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         self.critic.requires_grad_(False)  # the actor loss differentiates through Q_1, not into its weights
         try:
             loss, bc = self.actor_loss(s, a, federated_actions, previous_actions)
@@ -282,8 +337,15 @@ class LocalLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("actor", "critic", "target_actor", "target_critic", "previous_actor",
-                     "actor_optimizer", "critic_optimizer"):
+        for name in (
+            "actor",
+            "critic",
+            "target_actor",
+            "target_critic",
+            "previous_actor",
+            "actor_optimizer",
+            "critic_optimizer",
+        ):
             getattr(self, name).load_state_dict(state[name])
         self.generator.set_state(state["generator"])
         self.decay = float(state["decay"])

@@ -41,9 +41,17 @@ class LocalObjective:
     batch_size: int
 
 
-def critic_target(objective: LocalObjective, bounds: ActionScale, r: torch.Tensor, s2: torch.Tensor,
-                  done: torch.Tensor, noise: torch.Tensor, target_actor: Policy, target_critic: TwinQ,
-                  federated_critic: TwinQ) -> torch.Tensor:
+def critic_target(
+    objective: LocalObjective,
+    bounds: ActionScale,
+    r: torch.Tensor,
+    s2: torch.Tensor,
+    done: torch.Tensor,
+    noise: torch.Tensor,
+    target_actor: Policy,
+    target_critic: TwinQ,
+    federated_critic: TwinQ,
+) -> torch.Tensor:
     """r + gamma (1 - d) Q~(s', a~), a~ TD3's smoothed target action (``noise`` standard normal);
     Q~ = max(min target twin, min federated twin) when optimistic, the min target twin otherwise. The noise
     is in units of each dimension's half range and a~ is clamped to the bounds."""
@@ -60,10 +68,16 @@ def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((q - target.unsqueeze(-2)) ** 2).mean(dim=-1).sum(dim=-1)
 
 
-def actor_loss(objective: LocalObjective, actions: torch.Tensor, q: torch.Tensor, dataset_actions: torch.Tensor,
-               decay: float | torch.Tensor, federated_actions: torch.Tensor | None,
-               previous_actions: torch.Tensor | None,
-               has_previous_actor: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def actor_loss(
+    objective: LocalObjective,
+    actions: torch.Tensor,
+    q: torch.Tensor,
+    dataset_actions: torch.Tensor,
+    decay: float | torch.Tensor,
+    federated_actions: torch.Tensor | None,
+    previous_actions: torch.Tensor | None,
+    has_previous_actor: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """decay * (-lambda Q_1(s, pi(s)) + ||pi(s) - a||^2) + alpha_fed ||pi(s) - pi_fed(s)||^2
     + alpha_prev ||pi(s) - pi_prev(s)||^2, and the behaviour-cloning term alone.
 

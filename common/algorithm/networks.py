@@ -27,15 +27,25 @@ class ActionScale(nn.Module):
     what they were before per-dimension bounds existed. The bounds are non-persistent buffers: they move
     with ``.to(device)`` but are not in the state dict, so never in a packed vector or a learner's state."""
 
-    def __init__(self, max_action: float, low: tuple[float, ...] | None = None,
-                 high: tuple[float, ...] | None = None) -> None:
+    low: torch.Tensor
+    high: torch.Tensor
+    center: torch.Tensor
+    half_range: torch.Tensor
+
+    def __init__(
+        self, max_action: float, low: tuple[float, ...] | None = None, high: tuple[float, ...] | None = None
+    ) -> None:
         super().__init__()
         self.max_action = max_action
         self.symmetric = low is None or high is None
         if low is not None and high is not None:
             low_t, high_t = torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
-            for name, value in (("low", low_t), ("high", high_t), ("center", (high_t + low_t) / 2),
-                                ("half_range", (high_t - low_t) / 2)):
+            for name, value in (
+                ("low", low_t),
+                ("high", high_t),
+                ("center", (high_t + low_t) / 2),
+                ("half_range", (high_t - low_t) / 2),
+            ):
                 self.register_buffer(name, value, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -57,12 +67,19 @@ class ActionScale(nn.Module):
 class Actor(nn.Module):
     """Deterministic policy s -> a, tanh-squashed and scaled to the action bounds (see :class:`ActionScale`)."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...], max_action: float,
-                 action_low: tuple[float, ...] | None = None, action_high: tuple[float, ...] | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden_sizes: tuple[int, ...],
+        max_action: float,
+        action_low: tuple[float, ...] | None = None,
+        action_high: tuple[float, ...] | None = None,
+    ) -> None:
         super().__init__()
         self.net = mlp(obs_dim, hidden_sizes, action_dim)
         self.max_action = max_action
-        self.bounds = ActionScale(max_action, action_low, action_high)
+        self.bounds: ActionScale = ActionScale(max_action, action_low, action_high)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return self.bounds(self.net(observations))
@@ -70,7 +87,7 @@ class Actor(nn.Module):
     def last_layers(self, count: int) -> list[nn.Linear]:
         """The last ``count`` linear layers: the client-specific part when the actor is split (HDAFL)."""
         linear = [module for module in self.net if isinstance(module, nn.Linear)]
-        return linear[len(linear) - count:] if count > 0 else []
+        return linear[len(linear) - count :] if count > 0 else []
 
 
 class EnsembleLinear(nn.Module):

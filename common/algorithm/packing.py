@@ -24,8 +24,9 @@ class PackingError(ValueError):
     """A vector does not match the model layout it claims to be for."""
 
 
-def layout_fingerprint(kind: str, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...],
-                       module: nn.Module) -> str:
+def layout_fingerprint(
+    kind: str, obs_dim: int, action_dim: int, hidden_sizes: tuple[int, ...], module: nn.Module
+) -> str:
     """Human-readable dims plus a short hash of every tensor's name and shape."""
     shapes = ";".join(f"{name}:{tuple(t.shape)}" for name, t in module.state_dict().items())
     digest = hashlib.sha256(shapes.encode()).hexdigest()[:12]

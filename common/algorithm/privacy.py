@@ -48,27 +48,34 @@ def count_noise_std(noise_multiplier: float, sampled_clients: int, clipped_count
     return sampled_clients / 20 if noise_multiplier > 0 else 0.0
 
 
-def update_noise_multiplier(noise_multiplier: float, sampled_clients: int,
-                            clipped_count_stddev: float | None) -> float:
+def update_noise_multiplier(noise_multiplier: float, sampled_clients: int, clipped_count_stddev: float | None) -> float:
     """Adaptive clipping: the update's own multiplier z_u, (z^-2 - (2 sigma_b)^-2)^-1/2, so that update and
     count together have the effective multiplier z (Flower's ``compute_adaptive_noise_params``)."""
     if noise_multiplier == 0:
         return 0.0
     sigma_b = count_noise_std(noise_multiplier, sampled_clients, clipped_count_stddev)
     if noise_multiplier >= 2 * sigma_b:
-        raise ValueError(f"noise multiplier {noise_multiplier} needs a clipped-count stddev above "
-                         f"{noise_multiplier / 2} (got {sigma_b})")
-    return (noise_multiplier ** -2 - (2 * sigma_b) ** -2) ** -0.5
+        raise ValueError(
+            f"noise multiplier {noise_multiplier} needs a clipped-count stddev above "
+            f"{noise_multiplier / 2} (got {sigma_b})"
+        )
+    return (noise_multiplier**-2 - (2 * sigma_b) ** -2) ** -0.5
 
 
-def next_clipping_norm(clipping_norm: float, noised_clipped_count: float, replies: int, target_quantile: float,
-                       learning_rate: float) -> float:
+def next_clipping_norm(
+    clipping_norm: float, noised_clipped_count: float, replies: int, target_quantile: float, learning_rate: float
+) -> float:
     """C <- C exp(-lr (clipped fraction - target quantile)), the fraction from a noised count (Flower's rule)."""
     return clipping_norm * math.exp(-learning_rate * (noised_clipped_count / replies - target_quantile))
 
 
-def private_average(updates: list[np.ndarray], clipping_norm: float, noise_multiplier: float,
-                    sampled_clients: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+def private_average(
+    updates: list[np.ndarray],
+    clipping_norm: float,
+    noise_multiplier: float,
+    sampled_clients: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, int]:
     """The DP average update: mean of the updates clipped to C, plus N(0, (z C / m)^2) per coordinate (as
     Flower's wrapper: the mean is over the replies, the noise over the m sampled). Returns it and how many
     updates were clipped."""
@@ -86,9 +93,11 @@ def epsilon(noise_multiplier: float, rounds: int, num_clients: int, sampled_clie
     if rounds == 0:
         return 0.0
     gaussian = dp_accounting.GaussianDpEvent(noise_multiplier / 2)  # replace-one: the sum moves by up to 2C
-    event = gaussian if sampled_clients >= num_clients else \
-        dp_accounting.SampledWithoutReplacementDpEvent(num_clients, sampled_clients, gaussian)
-    accountant = dp_accounting.rdp.RdpAccountant(
-        neighboring_relation=dp_accounting.NeighboringRelation.REPLACE_ONE)
+    event = (
+        gaussian
+        if sampled_clients >= num_clients
+        else dp_accounting.SampledWithoutReplacementDpEvent(num_clients, sampled_clients, gaussian)
+    )
+    accountant = dp_accounting.rdp.RdpAccountant(neighboring_relation=dp_accounting.NeighboringRelation.REPLACE_ONE)
     accountant.compose(event, rounds)
     return float(accountant.get_epsilon(delta))

@@ -37,7 +37,7 @@ def trimmed_weighted_mean(vectors: np.ndarray, weights: np.ndarray, cut: int) ->
     count = len(vectors)
     if not 0 <= 2 * cut < count:
         raise ValueError(f"cannot cut {cut} values from each tail of {count}")
-    order = np.argsort(vectors, axis=0, kind="stable")[cut:count - cut]
+    order = np.argsort(vectors, axis=0, kind="stable")[cut : count - cut]
     kept = np.take_along_axis(vectors, order, axis=0)
     kept_weights = np.asarray(weights, dtype=np.float64)[order]
     totals = kept_weights.sum(axis=0)
@@ -56,8 +56,14 @@ def trim_cut(count: int, trim_fraction: float) -> int:
     return int(trim_fraction * count)
 
 
-def robust_average(vectors: Sequence[np.ndarray], weights: np.ndarray, reference: np.ndarray, rule: str,
-                   multiple: float = 2.0, trim_fraction: float = 0.2) -> np.ndarray:
+def robust_average(
+    vectors: Sequence[np.ndarray],
+    weights: np.ndarray,
+    reference: np.ndarray,
+    rule: str,
+    multiple: float = 2.0,
+    trim_fraction: float = 0.2,
+) -> np.ndarray:
     """theta_fed' from the replies ``vectors``, FEDORA's ``weights`` and this round's ``reference`` theta_fed
     under ``rule`` (one of ROBUST_AGGREGATIONS); float32 like the vectors, computed in float64."""
     stacked = np.stack([np.asarray(v, dtype=np.float64) for v in vectors])

@@ -76,15 +76,30 @@ def write_minari_dataset(
         minari_root = staging / ".minari"
         try:
             os.environ["MINARI_DATASETS_PATH"] = str(minari_root)  # Minari resolves every path from this variable
-            buffers = [EpisodeBuffer(id=i, observations=e["observations"], actions=e["actions"], rewards=e["rewards"],
-                                     terminations=e["terminations"], truncations=e["truncations"])
-                       for i, e in enumerate(episodes)]
+            buffers = [
+                EpisodeBuffer(
+                    id=i,
+                    observations=e["observations"],
+                    actions=e["actions"],
+                    rewards=e["rewards"],
+                    terminations=e["terminations"],
+                    truncations=e["truncations"],
+                )
+                for i, e in enumerate(episodes)
+            ]
             scores = {"ref_min_score": ref_scores[0], "ref_max_score": ref_scores[1]} if ref_scores else {}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # Minari warns about every unset optional metadata field
                 minari.create_dataset_from_buffers(
-                    dataset_id=dataset_id, buffer=buffers, env=gym.spec(env_id), algorithm_name=description,
-                    author="FEDORA reproduction", description=description, data_format="hdf5", **scores)
+                    dataset_id=dataset_id,
+                    buffer=buffers,
+                    env=gym.spec(env_id),
+                    algorithm_name=description,
+                    author="FEDORA reproduction",
+                    description=description,
+                    data_format="hdf5",
+                    **scores,
+                )
         finally:
             if previous is None:
                 os.environ.pop("MINARI_DATASETS_PATH", None)
@@ -206,8 +221,10 @@ def check_declared_size(stored: h5py.h5d.DatasetID, path: Path, field: str) -> N
     held = stored.get_storage_size()
     compressed = stored.get_create_plist().get_nfilters() > 0
     if declared > (held * MAX_COMPRESSION + 2**24 if compressed else held):
-        raise DatasetError(f"{path}: field '{field}' declares shape {stored.shape} {stored.dtype} "
-                           f"({declared:,} bytes) but the file holds {held:,} bytes of it")
+        raise DatasetError(
+            f"{path}: field '{field}' declares shape {stored.shape} {stored.dtype} "
+            f"({declared:,} bytes) but the file holds {held:,} bytes of it"
+        )
 
 
 def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
@@ -230,8 +247,10 @@ def load_d4rl_hdf5(path: str | Path) -> TransitionDataset:
         raise DatasetError(f"{path}: not a readable HDF5 file ({error})") from None
     for field, value in arrays.items():
         if np.ndim(value) == 0 or len(value) == 0:
-            raise DatasetError(f"{path}: field '{field}' is {'a scalar' if np.ndim(value) == 0 else 'empty'}; "
-                               "expected one row per transition")
+            raise DatasetError(
+                f"{path}: field '{field}' is {'a scalar' if np.ndim(value) == 0 else 'empty'}; "
+                "expected one row per transition"
+            )
     if "next_observations" in arrays:
         return validate(arrays, str(path))
     for field in ("observations", "actions", "rewards", "terminals", "timeouts"):

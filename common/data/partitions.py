@@ -96,8 +96,11 @@ def partition_episodes(
 
 
 def write_partition(
-    clients: Sequence[TransitionDataset], levels: Sequence[str], out_dir: str | Path,
-    metadata: Mapping[str, Any] | None = None, replace: bool = True,
+    clients: Sequence[TransitionDataset],
+    levels: Sequence[str],
+    out_dir: str | Path,
+    metadata: Mapping[str, Any] | None = None,
+    replace: bool = True,
 ) -> Path:
     """``client_<k>.npz`` per client + ``manifest.json``, staged and renamed: an interrupted write leaves no
     partition that looks complete, and of two concurrent identical builds one copy stands."""
@@ -110,9 +113,17 @@ def write_partition(
             client_file = client_dataset_path(staging, k)
             save_npz(client, client_file)
             returns = client.episode_returns()
-            entries.append({"client": k, "index": k, "file": client_file.name, "level": level,
-                            "transitions": len(client), "episodes": int(len(returns)),
-                            "return_mean": float(returns.mean())})
+            entries.append(
+                {
+                    "client": k,
+                    "index": k,
+                    "file": client_file.name,
+                    "level": level,
+                    "transitions": len(client),
+                    "episodes": int(len(returns)),
+                    "return_mean": float(returns.mean()),
+                }
+            )
         write_json(staging / PARTITION_MANIFEST, {**(metadata or {}), "num_clients": len(clients), "clients": entries})
     return out_dir
 
@@ -156,11 +167,16 @@ def client_level(client_file: str | Path) -> str | None:
 
 def client_levels(partition_dir: str | Path) -> dict[str, str]:
     """Each client's level by :func:`client_name`, for reporting."""
-    return {client_name(int(entry["index"])): str(entry["level"])
-            for entry in read_partition_manifest(partition_dir)["clients"]}
+    return {
+        client_name(int(entry["index"])): str(entry["level"])
+        for entry in read_partition_manifest(partition_dir)["clients"]
+    }
 
 
 def client_sizes(partition_dir: str | Path) -> dict[str, int]:
     """Each client's |D_i| by :func:`client_name`, where the manifest records it."""
-    return {client_name(int(entry["index"])): int(entry["transitions"])
-            for entry in read_partition_manifest(partition_dir)["clients"] if "transitions" in entry}
+    return {
+        client_name(int(entry["index"])): int(entry["transitions"])
+        for entry in read_partition_manifest(partition_dir)["clients"]
+        if "transitions" in entry
+    }

@@ -66,7 +66,14 @@ def validate(arrays: dict[str, np.ndarray], source: str) -> TransitionDataset:
         if field not in arrays:
             raise DatasetError(f"{source}: missing field '{field}' (expected fields: {', '.join(DATASET_FIELDS)})")
     n = len(arrays["rewards"])
-    expected_ndim = {"observations": 2, "actions": 2, "next_observations": 2, "rewards": 1, "terminals": 1, "timeouts": 1}
+    expected_ndim = {
+        "observations": 2,
+        "actions": 2,
+        "next_observations": 2,
+        "rewards": 1,
+        "terminals": 1,
+        "timeouts": 1,
+    }
     for field, ndim in expected_ndim.items():
         value = np.asarray(arrays[field])
         if value.ndim != ndim:
@@ -89,16 +96,19 @@ def validate(arrays: dict[str, np.ndarray], source: str) -> TransitionDataset:
         bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(axis=1))
         if len(bad):
             original = np.asarray(arrays[field])[bad[0]]
-            raise DatasetError(f"{source}: field '{field}' contains NaN or Inf as float32 (row {bad[0]}: "
-                               f"{np.array2string(np.asarray(original), threshold=6)})")
+            raise DatasetError(
+                f"{source}: field '{field}' contains NaN or Inf as float32 (row {bad[0]}: "
+                f"{np.array2string(np.asarray(original), threshold=6)})"
+            )
     return TransitionDataset(**stored)
 
 
 def check_real_numbers(value: np.ndarray, field: str, source: str) -> None:
     """Real numbers only: bool, integers or floats (complex, dates, strings and bytes are refused, not cast)."""
     if value.dtype.kind not in "biuf":
-        raise DatasetError(f"{source}: field '{field}' has dtype {value.dtype}; expected real numbers "
-                           "(bool, integer or float)")
+        raise DatasetError(
+            f"{source}: field '{field}' has dtype {value.dtype}; expected real numbers (bool, integer or float)"
+        )
 
 
 def check_flags(value: np.ndarray, field: str, source: str) -> None:
@@ -109,8 +119,9 @@ def check_flags(value: np.ndarray, field: str, source: str) -> None:
         if len(bad) and not np.isfinite(value[bad[0]]):
             raise DatasetError(f"{source}: field '{field}' contains NaN or Inf (row {bad[0]})")
         if len(bad):
-            raise DatasetError(f"{source}: field '{field}' holds {value[bad[0]].item()!r} at row {bad[0]}; a flag "
-                               "must be bool, 0 or 1")
+            raise DatasetError(
+                f"{source}: field '{field}' holds {value[bad[0]].item()!r} at row {bad[0]}; a flag must be bool, 0 or 1"
+            )
 
 
 def check_action_bounds(dataset: TransitionDataset, low: np.ndarray, high: np.ndarray, source: str) -> None:
@@ -119,8 +130,10 @@ def check_action_bounds(dataset: TransitionDataset, low: np.ndarray, high: np.nd
     outside = (dataset.actions < low - slack) | (dataset.actions > high + slack)
     if outside.any():
         row, column = np.argwhere(outside)[0]
-        raise DatasetError(f"{source}: field 'actions' holds {dataset.actions[row, column]:g} at row {row}, column "
-                           f"{column}, outside the task's action bounds [{low[column]:g}, {high[column]:g}]")
+        raise DatasetError(
+            f"{source}: field 'actions' holds {dataset.actions[row, column]:g} at row {row}, column "
+            f"{column}, outside the task's action bounds [{low[column]:g}, {high[column]:g}]"
+        )
 
 
 def load_npz(path: str | Path) -> TransitionDataset:
@@ -144,8 +157,10 @@ def save_npz(dataset: TransitionDataset, path: str | Path) -> None:
 def check_matches_model(dataset: TransitionDataset, obs_dim: int, action_dim: int, source: str) -> None:
     """The model the server federates fixes the widths; say which field of which file disagrees."""
     if dataset.obs_dim != obs_dim:
-        raise DatasetError(f"{source}: field 'observations' has width {dataset.obs_dim}, the federated model expects "
-                           f"{obs_dim}")
+        raise DatasetError(
+            f"{source}: field 'observations' has width {dataset.obs_dim}, the federated model expects {obs_dim}"
+        )
     if dataset.action_dim != action_dim:
-        raise DatasetError(f"{source}: field 'actions' has width {dataset.action_dim}, the federated model expects "
-                           f"{action_dim}")
+        raise DatasetError(
+            f"{source}: field 'actions' has width {dataset.action_dim}, the federated model expects {action_dim}"
+        )

@@ -26,8 +26,9 @@ def attackers(config: ExperimentConfig) -> set[str]:
     return {client_name(index) for index in config.attack_clients}
 
 
-def poisoned_vector(kind: str, vector: np.ndarray, federated: np.ndarray, factor: float,
-                    rng: np.random.Generator) -> np.ndarray:
+def poisoned_vector(
+    kind: str, vector: np.ndarray, federated: np.ndarray, factor: float, rng: np.random.Generator
+) -> np.ndarray:
     """What an attacker sends instead of ``vector``, given the round's federated vector."""
     if kind == "none":
         return vector
@@ -44,8 +45,14 @@ def poisoned_vector(kind: str, vector: np.ndarray, federated: np.ndarray, factor
     return (federated + update).astype(np.float32)
 
 
-def attacked_update(config: ExperimentConfig, name: str, server_round: int, update: LocalUpdate,
-                    federated_actor: np.ndarray, federated_critic: np.ndarray) -> LocalUpdate:
+def attacked_update(
+    config: ExperimentConfig,
+    name: str,
+    server_round: int,
+    update: LocalUpdate,
+    federated_actor: np.ndarray,
+    federated_critic: np.ndarray,
+) -> LocalUpdate:
     """``update`` as client ``name`` sends it in ``server_round``: unchanged unless it is an attacker."""
     if name not in attackers(config):
         return update

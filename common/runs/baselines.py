@@ -32,20 +32,33 @@ from common.tasks import get_task
 from common.tasks.base import EpisodeStats
 
 
-def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Path,
-                         progress: Callable[[str], None] = print) -> dict[str, Any]:
+def run_offline_baseline(
+    config: ExperimentConfig, run_dir: Path, partition: Path, progress: Callable[[str], None] = print
+) -> dict[str, Any]:
     torch.set_num_threads(config.torch_threads)
     task = get_task(config.task)
     spec = task.model_spec(config.hidden_sizes)
     datasets = [load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)]
     pooled = config.algorithm != "individual"
-    named = {"pooled": TransitionDataset.concatenate(datasets)} if pooled else {
-        client_name(i): d for i, d in enumerate(datasets)}
+    named = (
+        {"pooled": TransitionDataset.concatenate(datasets)}
+        if pooled
+        else {client_name(i): d for i, d in enumerate(datasets)}
+    )
     device = training_device(config.device)
-    learners = {name: LocalLearner(spec, objective(config), data, config.actor_lr, config.critic_lr, device,
-                                   seed=client_seed(config.seed, name),
-                                   sampling_probabilities=sampling_probabilities(config, data))
-                for name, data in named.items()}
+    learners = {
+        name: LocalLearner(
+            spec,
+            objective(config),
+            data,
+            config.actor_lr,
+            config.critic_lr,
+            device,
+            seed=client_seed(config.seed, name),
+            sampling_probabilities=sampling_probabilities(config, data),
+        )
+        for name, data in named.items()
+    }
     steps = offline_steps_per_round(config)
     levels = client_levels_by_name(config)
     recorder = RunRecorder(run_dir, config, reference_returns(config), levels, reports_success=task.reports_success)
@@ -58,19 +71,32 @@ def run_offline_baseline(config: ExperimentConfig, run_dir: Path, partition: Pat
         evaluation = None
         if server_round % config.eval_every == 0 or is_last:
             episodes = config.final_eval_episodes if is_last else config.eval_episodes
-            evaluations = {name: evaluate_actor(task, learner.actor, episodes,
-                                                evaluation_seed(config.seed, server_round))
-                           for name, learner in learners.items()}
+            evaluations = {
+                name: evaluate_actor(task, learner.actor, episodes, evaluation_seed(config.seed, server_round))
+                for name, learner in learners.items()
+            }
             evaluation = mean_evaluation(list(evaluations.values()))
             by_level = {} if pooled else level_scores(evaluations, levels, recorder.normalized)
-        progress(recorder.record_round(server_round, None, evaluation, time.monotonic() - started,
-                                       {f"normalized_score/{level}": score for level, score in by_level.items()}
-                                       if evaluation is not None else None))
+        progress(
+            recorder.record_round(
+                server_round,
+                None,
+                evaluation,
+                time.monotonic() - started,
+                {f"normalized_score/{level}": score for level, score in by_level.items()}
+                if evaluation is not None
+                else None,
+            )
+        )
     best = max(learners.values(), key=lambda learner: learner.policy_value(learner.actor, learner.critic))
     export_policy(run_dir, best.actor)
-    task.plot_policies(run_dir / "trajectories.png",
-                       {f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""):
-                        as_policy(learner.actor) for name, learner in list(learners.items())[:4]})
+    task.plot_policies(
+        run_dir / "trajectories.png",
+        {
+            f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""): as_policy(learner.actor)
+            for name, learner in list(learners.items())[:4]
+        },
+    )
     assert evaluation is not None  # the last round always evaluates
     extra: dict[str, Any] = {"policies_evaluated": len(learners), "steps_per_round": steps}
     if by_level:
@@ -85,8 +111,9 @@ def sampling_probabilities(config: ExperimentConfig, dataset: TransitionDataset)
     return return_weighted_probabilities(dataset, config.rebalance_temperature)
 
 
-def level_scores(evaluations: dict[str, EpisodeStats], levels: dict[str, str],
-                 normalized: Callable[[float], float]) -> dict[str, float]:
+def level_scores(
+    evaluations: dict[str, EpisodeStats], levels: dict[str, str], normalized: Callable[[float], float]
+) -> dict[str, float]:
     """The individual baseline per behaviour level: the mean normalized score of that level's clients."""
     grouped: dict[str, list[float]] = {}
     for name, stats in evaluations.items():
@@ -96,5 +123,9 @@ def level_scores(evaluations: dict[str, EpisodeStats], levels: dict[str, str],
 
 def mean_evaluation(evaluations: list[EpisodeStats]) -> EpisodeStats:
     """The average over clients (individual) or the single pooled policy (centralized)."""
-    return EpisodeStats(*(float(np.mean([getattr(e, f) for e in evaluations]))
-                          for f in ("mean_return", "std_return", "success_rate", "collision_rate")))
+    return EpisodeStats(
+        *(
+            float(np.mean([getattr(e, f) for e in evaluations]))
+            for f in ("mean_return", "std_return", "success_rate", "collision_rate")
+        )
+    )

@@ -34,9 +34,18 @@ def synthetic_dataset(size: int, obs_dim: int, action_dim: int, seed: int = 0) -
 ENGINES = ("single", "batched")
 
 
-def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "single", precision: str = "fp32",
-                           obs_dim: int = 11, action_dim: int = 3, dataset_size: int = 5000, device: str = "cpu",
-                           threads: int | None = None, warmup: int = 200) -> dict[str, float | int | str]:
+def benchmark_local_update(
+    steps: int = 2000,
+    clients: int = 1,
+    engine: str = "single",
+    precision: str = "fp32",
+    obs_dim: int = 11,
+    action_dim: int = 3,
+    dataset_size: int = 5000,
+    device: str = "cpu",
+    threads: int | None = None,
+    warmup: int = 200,
+) -> dict[str, float | int | str]:
     """Two FEDORA rounds of ``clients`` Hopper-sized clients (the second with pi_prev, so every loss term is on);
     times the second. ``single``: one LocalLearner per client, one after another (as a round's clients share a
     machine today); ``batched``: one BatchedLearner for all of them."""
@@ -55,31 +64,54 @@ def benchmark_local_update(steps: int = 2000, clients: int = 1, engine: str = "s
     target = torch.device(device)
     actor, critic = initial_vectors(spec, seed=0)
     if engine == "batched":
-        learner = BatchedLearner(spec, objective(config), datasets, config.actor_lr, config.critic_lr, target,
-                                 list(range(clients)), precision=precision)
+        learner = BatchedLearner(
+            spec,
+            objective(config),
+            datasets,
+            config.actor_lr,
+            config.critic_lr,
+            target,
+            list(range(clients)),
+            precision=precision,
+        )
 
         def run(local_steps: int) -> None:
             learner.run_round(actor, critic, [local_steps] * clients)
     else:
-        learners = [LocalLearner(spec, objective(config), d, config.actor_lr, config.critic_lr, target, seed=c)
-                    for c, d in enumerate(datasets)]
+        learners = [
+            LocalLearner(spec, objective(config), d, config.actor_lr, config.critic_lr, target, seed=c)
+            for c, d in enumerate(datasets)
+        ]
 
         def run(local_steps: int) -> None:
             for single in learners:
                 single.run_round(actor, critic, local_steps)
+
     run(warmup)
     _synchronize(device)
     start = time.perf_counter()
     run(steps)
     _synchronize(device)
     elapsed = time.perf_counter() - start
-    return {"client_steps_per_s": clients * steps / elapsed, "steps_per_second": steps / elapsed,
-            "clients": clients, "engine": engine, "precision": precision, "device": device,
-            "threads": torch.get_num_threads(), "processor": processor_name(target),
-            "native_bf16": has_native_bf16(target),
-            "freed_memory_retained": freed_memory_retained, "denormals_flushed": denormals_flushed,
-            "steps": steps, "seconds": elapsed, "batch_size": config.batch_size,
-            "dataset_size": dataset_size, "obs_dim": obs_dim, "action_dim": action_dim}
+    return {
+        "client_steps_per_s": clients * steps / elapsed,
+        "steps_per_second": steps / elapsed,
+        "clients": clients,
+        "engine": engine,
+        "precision": precision,
+        "device": device,
+        "threads": torch.get_num_threads(),
+        "processor": processor_name(target),
+        "native_bf16": has_native_bf16(target),
+        "freed_memory_retained": freed_memory_retained,
+        "denormals_flushed": denormals_flushed,
+        "steps": steps,
+        "seconds": elapsed,
+        "batch_size": config.batch_size,
+        "dataset_size": dataset_size,
+        "obs_dim": obs_dim,
+        "action_dim": action_dim,
+    }
 
 
 def _synchronize(device: str) -> None:

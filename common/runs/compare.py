@@ -25,8 +25,10 @@ def plot_compared_runs(run_dirs: list[Path], path: Path) -> list[str]:
         config = yaml.safe_load(config_file.read_text()) or {}
         tasks.add(config.get("task"))
         if len(tasks) > 1:
-            raise ConfigError(f"{config_file}: field 'task' = {config.get('task')!r}; the other runs are of "
-                              f"{', '.join(sorted(map(str, tasks - {config.get('task')})))}")
+            raise ConfigError(
+                f"{config_file}: field 'task' = {config.get('task')!r}; the other runs are of "
+                f"{', '.join(sorted(map(str, tasks - {config.get('task')})))}"
+            )
         label = f"learned: {config.get('algorithm')} (seed {config.get('seed')})"
         learned[label if label not in learned else f"{label} {run_dir.name}"] = numpy_policy(policy_file)
     (task_name,) = tasks

@@ -34,8 +34,7 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 MAX_HIDDEN_PARAMETERS = 50_000_000  # 200 MB a copy; a client holds about ten copies (targets, Adam, pi_fed, ...)
 PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"  # package data: configs/<name>.yaml
 
-FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "fed-a", "fed-ac", "fed-ac-prox",
-                        "hdafl")
+FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "fed-a", "fed-ac", "fed-ac-prox", "hdafl")
 # No federation: trained in one process. cql and iql come from d3rlpy (fedora_tools/d3rlpy_baselines.py).
 D3RLPY_ALGORITHMS = ("cql", "iql")
 OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", *D3RLPY_ALGORITHMS)
@@ -159,33 +158,48 @@ class ExperimentConfig:
 
 
 # Plain TD3-BC clients federated by FedAvg; every algorithm is this with some switches changed.
-_TD3_BC: dict[str, Any] = dict(weighting="dataset-size", federate_critic=False, optimistic_critic=False,
-                               federated_proximal=0.0, previous_proximal=0.0, local_decay=False,
-                               personal_actor_layers=0)
+_TD3_BC: dict[str, Any] = dict(
+    weighting="dataset-size",
+    federate_critic=False,
+    optimistic_critic=False,
+    federated_proximal=0.0,
+    previous_proximal=0.0,
+    local_decay=False,
+    personal_actor_layers=0,
+)
 ALGORITHM_PRESETS: dict[str, dict[str, Any]] = {
-    "fedora": {**_TD3_BC, "weighting": "fedora", "federate_critic": True, "optimistic_critic": True,
-               "federated_proximal": 1.0, "previous_proximal": 1.0, "local_decay": True},
+    "fedora": {
+        **_TD3_BC,
+        "weighting": "fedora",
+        "federate_critic": True,
+        "optimistic_critic": True,
+        "federated_proximal": 1.0,
+        "previous_proximal": 1.0,
+        "local_decay": True,
+    },
 }
-ALGORITHM_PRESETS.update({
-    # The paper's actor loss has no pi_prev term; the authors' code adds one (alpha_prev = 1), kept in "fedora".
-    "fedora-paper": {**ALGORITHM_PRESETS["fedora"], "previous_proximal": 0.0},
-    # Appendix, Fig. 16: FEDORA with only the weighting changed to one from each dataset's mean reward R_i.
-    "fedora-ravg": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-average"},
-    "fedora-rc": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-normalized"},
-    "fed-a": _TD3_BC,
-    "fed-ac": {**_TD3_BC, "federate_critic": True},
-    "fed-ac-prox": {**_TD3_BC, "federate_critic": True, "federated_proximal": "fedprox_mu"},
-    # HDAFL (Yang et al. 2020) as the paper extends it: TD3-BC clients, the actor split into a generic body that
-    # is federated (FedAvg) and a client-specific output layer that is not; the critic stays local.
-    "hdafl": {**_TD3_BC, "personal_actor_layers": 1},
-    "centralized": {**_TD3_BC, "weighting": "uniform"},
-    # Appendix, Fig. 15: centralized TD3-BC sampling whole-episode-return-weighted batches (Yue et al. 2023)
-    "td3bc-rb": {**_TD3_BC, "weighting": "uniform"},
-    "individual": {**_TD3_BC, "weighting": "uniform"},
-    # Appendix, Fig. 14: other offline RL algorithms on the pooled data
-    "cql": {**_TD3_BC, "weighting": "uniform"},
-    "iql": {**_TD3_BC, "weighting": "uniform"},
-})
+ALGORITHM_PRESETS.update(
+    {
+        # The paper's actor loss has no pi_prev term; the authors' code adds one (alpha_prev = 1), kept in "fedora".
+        "fedora-paper": {**ALGORITHM_PRESETS["fedora"], "previous_proximal": 0.0},
+        # Appendix, Fig. 16: FEDORA with only the weighting changed to one from each dataset's mean reward R_i.
+        "fedora-ravg": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-average"},
+        "fedora-rc": {**ALGORITHM_PRESETS["fedora"], "weighting": "reward-normalized"},
+        "fed-a": _TD3_BC,
+        "fed-ac": {**_TD3_BC, "federate_critic": True},
+        "fed-ac-prox": {**_TD3_BC, "federate_critic": True, "federated_proximal": "fedprox_mu"},
+        # HDAFL (Yang et al. 2020) as the paper extends it: TD3-BC clients, the actor split into a generic body that
+        # is federated (FedAvg) and a client-specific output layer that is not; the critic stays local.
+        "hdafl": {**_TD3_BC, "personal_actor_layers": 1},
+        "centralized": {**_TD3_BC, "weighting": "uniform"},
+        # Appendix, Fig. 15: centralized TD3-BC sampling whole-episode-return-weighted batches (Yue et al. 2023)
+        "td3bc-rb": {**_TD3_BC, "weighting": "uniform"},
+        "individual": {**_TD3_BC, "weighting": "uniform"},
+        # Appendix, Fig. 14: other offline RL algorithms on the pooled data
+        "cql": {**_TD3_BC, "weighting": "uniform"},
+        "iql": {**_TD3_BC, "weighting": "uniform"},
+    }
+)
 
 
 def field_names() -> list[str]:
@@ -249,15 +263,19 @@ def _coerce(name: str, value: Any, source: str) -> Any:
                 return {str(k): v for k, v in value.items()}
             return {str(k): _coerce_int(v) for k, v in value.items()}
     except (TypeError, ValueError, OverflowError):
-        raise ConfigError(f"{source}: field '{name}' = {value!r} is not a valid {declared} (finite, and integers "
-                          "below 2**31)") from None
+        raise ConfigError(
+            f"{source}: field '{name}' = {value!r} is not a valid {declared} (finite, and integers below 2**31)"
+        ) from None
     raise ConfigError(f"{source}: field '{name}' has an unsupported type {declared}")
 
 
 def _coerce_floats(value: Any) -> tuple[float, ...]:
     if isinstance(value, str):
-        value = yaml.safe_load(value) if value.strip().startswith("[") else \
-            [part for part in value.split(",") if part.strip()]
+        value = (
+            yaml.safe_load(value)
+            if value.strip().startswith("[")
+            else [part for part in value.split(",") if part.strip()]
+        )
     if isinstance(value, (int, float)) or not all(not isinstance(v, bool) for v in value):
         raise TypeError
     floats = tuple(float(v) for v in value)
@@ -290,8 +308,9 @@ def parse_overrides(overrides: list[str]) -> dict[str, Any]:
     return parsed
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
-                settings: dict[str, Any] | None = None) -> ExperimentConfig:
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, settings: dict[str, Any] | None = None
+) -> ExperimentConfig:
     """Defaults <- YAML file <- ``settings`` (parsed values, an experiment's) <- ``--set`` overrides, then
     resolved and validated."""
     values: dict[str, Any] = {}
@@ -334,7 +353,9 @@ def _parsed_yaml(path: Path, mtime_ns: int, size: int) -> dict[str, Any]:
 def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfig:
     """Fill the algorithm's switches and check every field's range."""
     if config.algorithm not in ALGORITHMS:
-        raise ConfigError(f"{source}: field 'algorithm' = {config.algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
+        raise ConfigError(
+            f"{source}: field 'algorithm' = {config.algorithm!r}; expected one of {', '.join(ALGORITHMS)}"
+        )
     preset = ALGORITHM_PRESETS[config.algorithm]
     filled = {}
     for name, default in preset.items():
@@ -357,83 +378,156 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     require(config.weighting in WEIGHTINGS, "weighting", f"one of {', '.join(WEIGHTINGS)}")
     # task and level names become directory names: plain names only, never a path
     require(NAME_PATTERN.fullmatch(config.task) is not None, "task", "a task name (letters, digits, '-', '_')")
-    require(all(NAME_PATTERN.fullmatch(level) for level in config.client_mix), "client_mix",
-            "level names made of letters, digits, '-' and '_'")
+    require(
+        all(NAME_PATTERN.fullmatch(level) for level in config.client_mix),
+        "client_mix",
+        "level names made of letters, digits, '-' and '_'",
+    )
     require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
     require(config.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}")
     require(config.precision in PRECISIONS, "precision", f"one of {', '.join(PRECISIONS)}")
-    require(config.precision == "fp32" or config.engine == "batched", "precision",
-            "fp32 with engine flower (bf16 needs engine batched)")
+    require(
+        config.precision == "fp32" or config.engine == "batched",
+        "precision",
+        "fp32 with engine flower (bf16 needs engine batched)",
+    )
     # the offline baselines train on the single learner, which has no bf16 path: refuse rather than run fp32
-    require(config.precision == "fp32" or config.algorithm not in OFFLINE_ALGORITHMS, "precision",
-            f"fp32 for algorithm {config.algorithm} (bf16 is the batched engine's, for the federated algorithms)")
-    require(bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
-            "client_mix", "a mapping of level: client count with at least one client")
-    require(1 <= config.clients_per_round <= config.num_clients, "clients_per_round",
-            f"between 1 and the number of clients ({config.num_clients})")
-    require(1 <= config.min_fit_clients <= config.clients_per_round, "min_fit_clients", "between 1 and clients_per_round")
+    require(
+        config.precision == "fp32" or config.algorithm not in OFFLINE_ALGORITHMS,
+        "precision",
+        f"fp32 for algorithm {config.algorithm} (bf16 is the batched engine's, for the federated algorithms)",
+    )
+    require(
+        bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,
+        "client_mix",
+        "a mapping of level: client count with at least one client",
+    )
+    require(
+        1 <= config.clients_per_round <= config.num_clients,
+        "clients_per_round",
+        f"between 1 and the number of clients ({config.num_clients})",
+    )
+    require(
+        1 <= config.min_fit_clients <= config.clients_per_round, "min_fit_clients", "between 1 and clients_per_round"
+    )
     require(config.offline_steps >= 0, "offline_steps", ">= 0 (0: a client's K per round)")
     require(config.rebalance_temperature > 0, "rebalance_temperature", "> 0")
-    for name in ("rounds", "local_epochs", "batch_size", "policy_delay", "eval_every", "transitions_per_client",
-                 "torch_threads", "parallel_clients"):
+    for name in (
+        "rounds",
+        "local_epochs",
+        "batch_size",
+        "policy_delay",
+        "eval_every",
+        "transitions_per_client",
+        "torch_threads",
+        "parallel_clients",
+    ):
         require(getattr(config, name) >= 1, name, "an integer >= 1")
     require(config.eval_episodes >= 0 and config.final_eval_episodes >= 1, "final_eval_episodes", ">= 1")
     assert config.personal_actor_layers is not None  # resolve() filled it from the algorithm's preset
-    require(0 <= config.personal_actor_layers <= len(config.hidden_sizes), "personal_actor_layers",
-            f"between 0 and {len(config.hidden_sizes)} (at least the first actor layer is federated)")
+    require(
+        0 <= config.personal_actor_layers <= len(config.hidden_sizes),
+        "personal_actor_layers",
+        f"between 0 and {len(config.hidden_sizes)} (at least the first actor layer is federated)",
+    )
     require(0.0 < config.decay_rate <= 1.0, "decay_rate", "in (0, 1]")
     require(0.0 <= config.discount < 1.0, "discount", "in [0, 1)")
     require(0.0 < config.tau <= 1.0, "tau", "in (0, 1]")
     require(len(config.hidden_sizes) >= 1 and min(config.hidden_sizes) >= 1, "hidden_sizes", "positive layer widths")
     widths = list(config.hidden_sizes)
-    require(sum(a * b for a, b in zip(widths[:-1], widths[1:])) * 3 <= MAX_HIDDEN_PARAMETERS, "hidden_sizes",
-            f"layers whose actor and twin critic hold at most {MAX_HIDDEN_PARAMETERS:.0e} hidden weights")
+    require(
+        sum(a * b for a, b in zip(widths[:-1], widths[1:])) * 3 <= MAX_HIDDEN_PARAMETERS,
+        "hidden_sizes",
+        f"layers whose actor and twin critic hold at most {MAX_HIDDEN_PARAMETERS:.0e} hidden weights",
+    )
     require(config.round_timeout_s > 0, "round_timeout_s", "> 0")
     require(0.0 < config.max_client_weight <= 1.0, "max_client_weight", "in (0, 1]")
-    require(config.max_client_weight * config.clients_per_round >= 1.0, "max_client_weight",
-            f"at least 1 / clients_per_round = {1 / config.clients_per_round:.3g} (no split of the weights "
-            f"over {config.clients_per_round} clients meets a lower cap)")
+    require(
+        config.max_client_weight * config.clients_per_round >= 1.0,
+        "max_client_weight",
+        f"at least 1 / clients_per_round = {1 / config.clients_per_round:.3g} (no split of the weights "
+        f"over {config.clients_per_round} clients meets a lower cap)",
+    )
     require(config.value_guard_band >= 0, "value_guard_band", ">= 0")
     require(config.dataset_size_ratio >= 1, "dataset_size_ratio", ">= 1")
     for name in ("actor_lr", "critic_lr"):
         require(getattr(config, name) > 0, name, "> 0")
     _validate_offline(config, require)
     _validate_defences(config, require)
-    for name in ("federated_proximal", "previous_proximal", "fedprox_mu", "td3bc_alpha", "actor_temperature",
-                 "critic_temperature", "policy_noise", "noise_clip"):
+    for name in (
+        "federated_proximal",
+        "previous_proximal",
+        "fedprox_mu",
+        "td3bc_alpha",
+        "actor_temperature",
+        "critic_temperature",
+        "policy_noise",
+        "noise_clip",
+    ):
         require(getattr(config, name) >= 0, name, ">= 0")
 
 
 def _validate_offline(config: ExperimentConfig, require: typing.Callable[[bool, str, str], None]) -> None:
     """The fields of ``task: offline``; they mean nothing to a built-in task."""
     require(config.observation_dim >= 0, "observation_dim", ">= 0 (0: from the clients' files)")
-    require(len(config.action_low) == len(config.action_high), "action_high",
-            f"as many bounds as action_low ({len(config.action_low)})")
-    require(all(lo < hi for lo, hi in zip(config.action_low, config.action_high)), "action_high",
-            "above action_low on every dimension")
-    require(all(NAME_PATTERN.fullmatch(name) for name in config.client_datasets), "client_datasets",
-            "a mapping of client name (letters, digits, '-', '_') to a dataset path")
-    require(len(config.reference_returns) in (0, 2) and (not config.reference_returns or
-                                                         config.reference_returns[0] != config.reference_returns[1]),
-            "reference_returns", "[random return, expert return], two different numbers, or nothing")
-    offline_only = ("observation_dim", "action_low", "action_high", "client_datasets", "eval_env", "eval_env_kwargs",
-                    "reference_returns")
+    require(
+        len(config.action_low) == len(config.action_high),
+        "action_high",
+        f"as many bounds as action_low ({len(config.action_low)})",
+    )
+    require(
+        all(lo < hi for lo, hi in zip(config.action_low, config.action_high)),
+        "action_high",
+        "above action_low on every dimension",
+    )
+    require(
+        all(NAME_PATTERN.fullmatch(name) for name in config.client_datasets),
+        "client_datasets",
+        "a mapping of client name (letters, digits, '-', '_') to a dataset path",
+    )
+    require(
+        len(config.reference_returns) in (0, 2)
+        and (not config.reference_returns or config.reference_returns[0] != config.reference_returns[1]),
+        "reference_returns",
+        "[random return, expert return], two different numbers, or nothing",
+    )
+    offline_only = (
+        "observation_dim",
+        "action_low",
+        "action_high",
+        "client_datasets",
+        "eval_env",
+        "eval_env_kwargs",
+        "reference_returns",
+    )
     if config.task != "offline":
         for name in offline_only:
-            require(getattr(config, name) == getattr(ExperimentConfig(), name), name,
-                    "unset: it belongs to task offline (a built-in task takes its spaces and data from itself)")
+            require(
+                getattr(config, name) == getattr(ExperimentConfig(), name),
+                name,
+                "unset: it belongs to task offline (a built-in task takes its spaces and data from itself)",
+            )
 
 
 def _validate_defences(config: ExperimentConfig, require: typing.Callable[[bool, str, str], None]) -> None:
     """The attack, robust aggregation and DP fields."""
     require(config.attack in ATTACKS, "attack", f"one of {', '.join(ATTACKS)}")
-    require(len(set(config.attack_clients)) == len(config.attack_clients)
-            and all(0 <= k < config.num_clients for k in config.attack_clients), "attack_clients",
-            f"distinct client indices between 0 and {config.num_clients - 1}")
-    require(not config.attack_clients or config.attack != "none" or config.attack_policy_value is not None,
-            "attack_clients", "no attackers unless attack or attack_policy_value says what they send")
-    require(config.robust_aggregation in ROBUST_AGGREGATIONS, "robust_aggregation",
-            f"one of {', '.join(ROBUST_AGGREGATIONS)}")
+    require(
+        len(set(config.attack_clients)) == len(config.attack_clients)
+        and all(0 <= k < config.num_clients for k in config.attack_clients),
+        "attack_clients",
+        f"distinct client indices between 0 and {config.num_clients - 1}",
+    )
+    require(
+        not config.attack_clients or config.attack != "none" or config.attack_policy_value is not None,
+        "attack_clients",
+        "no attackers unless attack or attack_policy_value says what they send",
+    )
+    require(
+        config.robust_aggregation in ROBUST_AGGREGATIONS,
+        "robust_aggregation",
+        f"one of {', '.join(ROBUST_AGGREGATIONS)}",
+    )
     require(config.norm_clip_multiple > 0, "norm_clip_multiple", "> 0")
     require(0.0 <= config.trim_fraction < 0.5, "trim_fraction", "in [0, 0.5) (Flower's FedTrimmedAvg beta)")
     require(config.dp in DP_MODES, "dp", f"one of {', '.join(DP_MODES)}")
@@ -444,16 +538,21 @@ def _validate_defences(config: ExperimentConfig, require: typing.Callable[[bool,
     require(0.0 < config.dp_delta < 1.0, "dp_delta", "in (0, 1)")
     if config.dp == "none":
         return
-    require(config.weighting == "uniform", "weighting", "uniform with dp (the noise is calibrated to equal "
-            "weights 1/m: J_i and |D_i| are left out of the weights)")
+    require(
+        config.weighting == "uniform",
+        "weighting",
+        "uniform with dp (the noise is calibrated to equal weights 1/m: J_i and |D_i| are left out of the weights)",
+    )
     require(config.robust_aggregation == "none", "robust_aggregation", "none with dp (DP clips every update)")
     stddev = config.dp_clipped_count_stddev
     require(stddev is None or stddev >= 0, "dp_clipped_count_stddev", ">= 0")
     if config.dp == "adaptive" and config.dp_noise_multiplier > 0:
         effective = config.clients_per_round / 20 if stddev is None else stddev
-        require(config.dp_noise_multiplier < 2 * effective, "dp_noise_multiplier",
-                f"below 2 x the clipped-count stddev ({effective:g}; set dp_clipped_count_stddev) for adaptive "
-                "clipping")
+        require(
+            config.dp_noise_multiplier < 2 * effective,
+            "dp_noise_multiplier",
+            f"below 2 x the clipped-count stddev ({effective:g}; set dp_clipped_count_stddev) for adaptive clipping",
+        )
 
 
 # What one client's learner holds per network parameter: the network, its target, Adam's two moments and the
@@ -470,8 +569,11 @@ def memory_estimate(config: ExperimentConfig, obs_dim: int, action_dim: int) -> 
     networks of the clients that train at once (a round's on the batched engine, ``parallel_clients`` on
     Flower's). Python ints: no overflow however large the fields."""
     row = 4 * (2 * obs_dim + action_dim + 3)  # float32 observation, next observation, action, reward, flags
-    at_once = config.clients_per_round if config.engine == "batched" else min(config.parallel_clients,
-                                                                              config.clients_per_round)
+    at_once = (
+        config.clients_per_round
+        if config.engine == "batched"
+        else min(config.parallel_clients, config.clients_per_round)
+    )
     widths = list(config.hidden_sizes)
     actor = _mlp_parameters([obs_dim, *widths, action_dim])
     critics = 2 * _mlp_parameters([obs_dim + action_dim, *widths, 1])
@@ -487,13 +589,16 @@ def _mlp_parameters(sizes: list[int]) -> int:
 
 
 # The fields that make each part of the estimate large, named when it does not fit.
-MEMORY_FIELDS = {"datasets": ("client_mix", "transitions_per_client"),
-                 "batches": ("batch_size", "clients_per_round"),
-                 "networks": ("hidden_sizes", "clients_per_round")}
+MEMORY_FIELDS = {
+    "datasets": ("client_mix", "transitions_per_client"),
+    "batches": ("batch_size", "clients_per_round"),
+    "networks": ("hidden_sizes", "clients_per_round"),
+}
 
 
-def check_memory(config: ExperimentConfig, obs_dim: int, action_dim: int, available: int,
-                 source: str = "config") -> None:
+def check_memory(
+    config: ExperimentConfig, obs_dim: int, action_dim: int, available: int, source: str = "config"
+) -> None:
     """Refuse a config whose run cannot fit in ``available`` bytes, naming the fields of each part that alone
     does not fit (else of the largest part)."""
     needs = memory_estimate(config, obs_dim, action_dim)
@@ -505,8 +610,10 @@ def check_memory(config: ExperimentConfig, obs_dim: int, action_dim: int, availa
         names.insert(names.index("clients_per_round"), "client_mix")  # all clients every round: the mix decides
     named = ", ".join(f"'{name}' = {getattr(config, name)!r}" for name in dict.fromkeys(names))
     spent = ", ".join(f"{part} {_bytes(value)}" for part, value in needs.items())
-    raise ConfigError(f"{source}: field(s) {named}: the run needs about {_bytes(sum(needs.values()))} of memory "
-                      f"({spent}), more than the {_bytes(available)} available")
+    raise ConfigError(
+        f"{source}: field(s) {named}: the run needs about {_bytes(sum(needs.values()))} of memory "
+        f"({spent}), more than the {_bytes(available)} available"
+    )
 
 
 def _bytes(count: int) -> str:
@@ -632,5 +739,8 @@ def run_config_overrides(run_config: dict[str, Any]) -> list[str]:
     """``key=value`` overrides for the run-config keys that differ from their declared default (Flower hands
     the app every key, set or not), in the form ``load_config`` takes."""
     defaults = run_config_defaults()
-    return [f"{key}={value}" for key, value in run_config.items()
-            if key in defaults and value != defaults[key] and not (value == "" and defaults[key] == "")]
+    return [
+        f"{key}={value}"
+        for key, value in run_config.items()
+        if key in defaults and value != defaults[key] and not (value == "" and defaults[key] == "")
+    ]

@@ -55,8 +55,9 @@ def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] =
         if stale is None:
             return directory
         progress(f"{directory}: rebuilding, the cached partition is stale: {stale}")
-    return task.build_partition(config.client_mix, config.transitions_per_client, directory, config.seed, progress,
-                                replace=stale is not None)
+    return task.build_partition(
+        config.client_mix, config.transitions_per_client, directory, config.seed, progress, replace=stale is not None
+    )
 
 
 def reference_returns(config: ExperimentConfig) -> tuple[float, float]:

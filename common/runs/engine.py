@@ -44,8 +44,9 @@ class BatchedRun:
     progress: Callable[[str], None] = print
 
 
-def run_batched_federation(config: ExperimentConfig, run_dir: Path, partition: Path,
-                           progress: Callable[[str], None] = print) -> None:
+def run_batched_federation(
+    config: ExperimentConfig, run_dir: Path, partition: Path, progress: Callable[[str], None] = print
+) -> None:
     """Run (or resume) ``config`` in this process; the run directory ends as the Flower path's does."""
     run_batched_federations([BatchedRun(config, run_dir, partition, progress)])
 
@@ -53,9 +54,18 @@ def run_batched_federation(config: ExperimentConfig, run_dir: Path, partition: P
 def together_key(config: ExperimentConfig) -> tuple[Any, ...]:
     """What runs must share to train as one batched computation: the model, the local objective, the
     learning rates, the critic's federation and the arithmetic. Seeds, data, rounds and evaluation may differ."""
-    return (config.task, tuple(config.hidden_sizes), objective(config), config.actor_lr, config.critic_lr,
-            bool(config.federate_critic), config.precision, config.device, config.torch_threads,
-            config.parallel_clients)
+    return (
+        config.task,
+        tuple(config.hidden_sizes),
+        objective(config),
+        config.actor_lr,
+        config.critic_lr,
+        bool(config.federate_critic),
+        config.precision,
+        config.device,
+        config.torch_threads,
+        config.parallel_clients,
+    )
 
 
 class _Federation:
@@ -69,8 +79,9 @@ class _Federation:
             self.names = list(self.datasets)
         else:
             self.names = [client_name(index) for index in range(run.config.num_clients)]
-            self.datasets = {name: load_npz(client_dataset_path(run.partition, index))
-                             for index, name in enumerate(self.names)}
+            self.datasets = {
+                name: load_npz(client_dataset_path(run.partition, index)) for index, name in enumerate(self.names)
+            }
         self.state_dir = run.run_dir / "client-state" / self.server.run_key
         self.failed = False
 
@@ -106,13 +117,27 @@ def run_batched_federations(runs: Sequence[BatchedRun]) -> None:
         round_wall_s = time.monotonic() - started
         for federation in federations:
             server = federation.server
-            reports = [ClientReport(name, len(federation.datasets[name]),
-                                    attacked_update(federation.config, name, federation.next_round, update,
-                                                    server.actor_vector, server.critic_vector), *server.fingerprints)
-                       for (owner, name), update in zip(members, updates) if owner is federation]
+            reports = [
+                ClientReport(
+                    name,
+                    len(federation.datasets[name]),
+                    attacked_update(
+                        federation.config,
+                        name,
+                        federation.next_round,
+                        update,
+                        server.actor_vector,
+                        server.critic_vector,
+                    ),
+                    *server.fingerprints,
+                )
+                for (owner, name), update in zip(members, updates)
+                if owner is federation
+            ]
             try:
-                federation.run.progress(federation.server.complete_round(federation.next_round, reports, [],
-                                                                         round_wall_s))
+                federation.run.progress(
+                    federation.server.complete_round(federation.next_round, reports, [], round_wall_s)
+                )
             except RunFailed as error:  # its failed summary is written; the other runs go on
                 federation.run.progress(f"run failed: {error}")
                 federation.failed = True
@@ -131,22 +156,31 @@ def _needs_rounds(federation: _Federation) -> bool:
     return True
 
 
-def _train_together(server: FederatedServer, members: list[tuple[_Federation, str]],
-                    device: torch.device) -> list[LocalUpdate]:
+def _train_together(
+    server: FederatedServer, members: list[tuple[_Federation, str]], device: torch.device
+) -> list[LocalUpdate]:
     """One round of every (run, client) member as one batched local update; states saved as each client's own."""
     config = members[0][0].config
-    learner = BatchedLearner(server.spec, objective(config),
-                             [federation.datasets[name] for federation, name in members],
-                             config.actor_lr, config.critic_lr, device,
-                             [client_seed(federation.config.seed, name) for federation, name in members],
-                             states=[load_state(federation.state_dir / f"{name}.pt") for federation, name in members],
-                             precision=config.precision)
+    learner = BatchedLearner(
+        server.spec,
+        objective(config),
+        [federation.datasets[name] for federation, name in members],
+        config.actor_lr,
+        config.critic_lr,
+        device,
+        [client_seed(federation.config.seed, name) for federation, name in members],
+        states=[load_state(federation.state_dir / f"{name}.pt") for federation, name in members],
+        precision=config.precision,
+    )
     actors = np.stack([federation.server.actor_vector for federation, _ in members])
-    critics = np.stack([federation.server.critic_vector for federation, _ in members]) \
-        if config.federate_critic else None
-    updates = learner.run_round(actors, critics,
-                                [local_steps(federation.config, len(federation.datasets[name]))
-                                 for federation, name in members])
+    critics = (
+        np.stack([federation.server.critic_vector for federation, _ in members]) if config.federate_critic else None
+    )
+    updates = learner.run_round(
+        actors,
+        critics,
+        [local_steps(federation.config, len(federation.datasets[name])) for federation, name in members],
+    )
     for index, (federation, name) in enumerate(members):
         save_state(federation.state_dir / f"{name}.pt", learner.state_dict(index))
     return updates
@@ -158,8 +192,9 @@ def load_state(path: Path) -> dict[str, Any] | None:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except DAMAGED_FILE_ERRORS as error:
-        raise ConfigError(f"{path}: not a readable client state ({type(error).__name__}); restore it, or start "
-                          "a new run") from None
+        raise ConfigError(
+            f"{path}: not a readable client state ({type(error).__name__}); restore it, or start a new run"
+        ) from None
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:

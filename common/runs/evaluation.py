@@ -20,6 +20,7 @@ def evaluate_actor(task: Task, actor: torch.nn.Module, episodes: int, seed: int)
 
 def as_policy(actor: torch.nn.Module) -> Policy:
     """One observation -> one action, for figures."""
+
     @torch.no_grad()
     def act(observation: np.ndarray) -> np.ndarray:
         return actor(torch.as_tensor(observation, dtype=torch.float32)[None])[0].numpy()

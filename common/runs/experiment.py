@@ -109,8 +109,15 @@ def load_experiment(source: str | Path) -> Experiment:
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: key 'cells' has repeated names {sorted({n for n in names if names.count(n) > 1})}")
     base = raw.get("base")
-    return Experiment(name, None if base is None else str(base), settings, grid, variants or [("", {})],
-                      str(raw.get("note", "")).strip(), path)
+    return Experiment(
+        name,
+        None if base is None else str(base),
+        settings,
+        grid,
+        variants or [("", {})],
+        str(raw.get("note", "")).strip(),
+        path,
+    )
 
 
 def _refuse_repeats(values: Sequence[Any], what: str) -> None:
@@ -147,8 +154,13 @@ def _variant(item: Any, path: Path, index: int) -> tuple[str, dict[str, Any]]:
     return item["name"], settings
 
 
-def plan_runs(experiment: Experiment, out: Path, overrides: Sequence[str] = (), seeds: Sequence[int] | None = None,
-              only: Sequence[str] = ()) -> list[PlannedRun]:
+def plan_runs(
+    experiment: Experiment,
+    out: Path,
+    overrides: Sequence[str] = (),
+    seeds: Sequence[int] | None = None,
+    only: Sequence[str] = (),
+) -> list[PlannedRun]:
     """Every (cell, seed) of the experiment as a resolved config and its run directory, seed by seed in grid
     order."""
     grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
@@ -157,21 +169,32 @@ def plan_runs(experiment: Experiment, out: Path, overrides: Sequence[str] = (), 
     seed_values = list(seeds) if seeds else experiment.grid.get("seed", [])
     command_line = parse_overrides(list(overrides))
     check_known_fields(command_line, "--set")
-    cells = [(cell_name(variant, chosen), variant_settings, chosen) for variant, variant_settings in experiment.variants
-             for chosen in (dict(zip(grid, point)) for point in itertools.product(*grid.values()))]
+    cells = [
+        (cell_name(variant, chosen), variant_settings, chosen)
+        for variant, variant_settings in experiment.variants
+        for chosen in (dict(zip(grid, point)) for point in itertools.product(*grid.values()))
+    ]
     _refuse_shared_directories(experiment, [cell for cell, _, _ in cells], seed_values)
     if only:
         known = sorted(cell for cell, _, _ in cells)
         cells = [item for item in cells if item[0] in only]
         if not cells:
-            raise ConfigError(f"--only {', '.join(only)}: no such cell in {experiment.source} (cells: "
-                              f"{', '.join(known)})")
+            raise ConfigError(
+                f"--only {', '.join(only)}: no such cell in {experiment.source} (cells: {', '.join(known)})"
+            )
     runs = []
     # Seed-major: an interrupted grid has every cell on its first seeds rather than some cells on all of them.
     for seed in seed_values or [None]:
         for cell, variant_settings, chosen in cells:
-            values = {"engine": "batched", **experiment.settings, **variant_settings, **chosen, **command_line,
-                      "name": f"{experiment.name}/{cell}", "output_dir": str(out / "runs")}
+            values = {
+                "engine": "batched",
+                **experiment.settings,
+                **variant_settings,
+                **chosen,
+                **command_line,
+                "name": f"{experiment.name}/{cell}",
+                "output_dir": str(out / "runs"),
+            }
             config = _resolve(experiment, values if seed is None else {**values, "seed": seed})
             runs.append(PlannedRun(cell, config.seed, config, out / "runs" / f"{slug(cell)}__seed{config.seed}"))
     return runs
@@ -184,9 +207,11 @@ def _refuse_shared_directories(experiment: Experiment, cells: list[str], seeds: 
         other = owners.setdefault(slug(cell), cell)
         if other != cell:
             seed = f"seed{seeds[0]}" if seeds else "seed<k>"
-            raise ConfigError(f"{experiment.source}: cells {other!r} and {cell!r} both map to run directory "
-                              f"runs/{slug(cell)}__{seed}; rename one (a directory name keeps letters, digits, "
-                              f"'.', '_', '=', '-')")
+            raise ConfigError(
+                f"{experiment.source}: cells {other!r} and {cell!r} both map to run directory "
+                f"runs/{slug(cell)}__{seed}; rename one (a directory name keeps letters, digits, "
+                f"'.', '_', '=', '-')"
+            )
 
 
 def _resolve(experiment: Experiment, values: dict[str, Any]) -> ExperimentConfig:
@@ -221,8 +246,10 @@ def run_state(run: PlannedRun) -> str:
     config_file = run.run_dir / "config.yaml"
     differing = recorded_differences(run.run_dir, run.config)
     if differing:
-        raise ConfigError(f"{config_file}: this run was made with other values of field(s) {', '.join(differing)} "
-                          "than the experiment now gives; use another --out, or delete that run directory")
+        raise ConfigError(
+            f"{config_file}: this run was made with other values of field(s) {', '.join(differing)} "
+            "than the experiment now gives; use another --out, or delete that run directory"
+        )
     summary = read_summary(run.run_dir)
     if summary is not None:
         return str(summary.get("status", "finished"))
@@ -232,16 +259,19 @@ def run_state(run: PlannedRun) -> str:
 RunFunction = Callable[[ExperimentConfig, Path, str], None]
 
 
-def run_experiment(runs: list[PlannedRun], execute: RunFunction, on_result: Callable[[], None],
-                   progress: Callable[[str], None] = print) -> dict[str, int]:
+def run_experiment(
+    runs: list[PlannedRun], execute: RunFunction, on_result: Callable[[], None], progress: Callable[[str], None] = print
+) -> dict[str, int]:
     """Run what is not done yet, in order; ``execute(config, run_dir, label)`` runs one (the CLI's own run
     path; ``label`` prefixes its lines), ``on_result`` rewrites the report after each run. Returns the count of
     runs by outcome."""
     states = [run_state(run) for run in runs]  # every stale directory is refused before anything runs
     todo = [run for run, state in zip(runs, states) if state in ("new", "partial")]
     counts = {"skipped": len(runs) - len(todo), "finished": 0, "failed": 0}
-    progress(f"{len(runs)} runs in {len({run.cell for run in runs})} cells: {counts['skipped']} already done, "
-             f"{len(todo)} to run")
+    progress(
+        f"{len(runs)} runs in {len({run.cell for run in runs})} cells: {counts['skipped']} already done, "
+        f"{len(todo)} to run"
+    )
     durations: list[float] = []
     for index, run in enumerate(todo, start=1):
         label = f"[{index}/{len(todo)}] {run.cell}, seed {run.seed}"

@@ -26,8 +26,14 @@ def run_task(config: ExperimentConfig) -> Task:
     """The task ``config`` runs: its own offline task, or a built-in or installed one by name."""
     if config.task != OFFLINE:
         return get_task(config.task)
-    return OfflineTask.of(config.observation_dim, config.action_low, config.action_high, config.eval_env,
-                          config.eval_env_kwargs, config.reference_returns)
+    return OfflineTask.of(
+        config.observation_dim,
+        config.action_low,
+        config.action_high,
+        config.eval_env,
+        config.eval_env_kwargs,
+        config.reference_returns,
+    )
 
 
 def is_offline(config: ExperimentConfig) -> bool:
@@ -66,22 +72,25 @@ def complete_spaces(config: ExperimentConfig) -> ExperimentConfig:
     files = client_files(config)
     updates: dict = {}
     if not config.action_low:
-        for name, path in files.items():
+        for path in files.values():
             bounds = minari_action_bounds(path)
             if bounds is not None:
                 updates["action_low"], updates["action_high"] = bounds
                 break
         else:
-            raise ConfigError("task offline: fields 'action_low' / 'action_high' are not set and no client dataset "
-                              "is a Minari dataset whose action space would give them")
+            raise ConfigError(
+                "task offline: fields 'action_low' / 'action_high' are not set and no client dataset "
+                "is a Minari dataset whose action space would give them"
+            )
     if not config.observation_dim:
         first = next(iter(files.values()))
         updates["observation_dim"] = load_source(first).obs_dim
     return dataclasses.replace(config, **updates)
 
 
-def check_client_dataset(dataset: TransitionDataset, source: str, obs_dim: int,
-                         low: tuple[float, ...], high: tuple[float, ...]) -> None:
+def check_client_dataset(
+    dataset: TransitionDataset, source: str, obs_dim: int, low: tuple[float, ...], high: tuple[float, ...]
+) -> None:
     """One client's data fits the run: its widths, and every action within the bounds (one line naming the
     file, the field and the value otherwise). Readers already refuse missing fields and NaN or inf."""
     check_matches_model(dataset, obs_dim, len(low), source)
@@ -89,8 +98,10 @@ def check_client_dataset(dataset: TransitionDataset, source: str, obs_dim: int,
     outside = (dataset.actions < low_a) | (dataset.actions > high_a)
     if outside.any():
         row, dim = (int(v) for v in np.argwhere(outside)[0])
-        raise DatasetError(f"{source}: field 'actions' row {row} dimension {dim} = {dataset.actions[row, dim]:g} "
-                           f"is outside the bounds [{low[dim]:g}, {high[dim]:g}] (action_low / action_high)")
+        raise DatasetError(
+            f"{source}: field 'actions' row {row} dimension {dim} = {dataset.actions[row, dim]:g} "
+            f"is outside the bounds [{low[dim]:g}, {high[dim]:g}] (action_low / action_high)"
+        )
 
 
 def check_client_datasets(config: ExperimentConfig) -> None:
@@ -98,11 +109,14 @@ def check_client_datasets(config: ExperimentConfig) -> None:
     if not is_offline(config):
         return
     if not config.client_datasets:
-        raise ConfigError("task offline: field 'client_datasets' is empty; name each client's dataset file "
-                          "(a deployment's clients name theirs in their SuperNode's dataset-path)")
-    for name, path in client_files(config).items():
-        check_client_dataset(load_source(path), str(path), config.observation_dim, config.action_low,
-                             config.action_high)
+        raise ConfigError(
+            "task offline: field 'client_datasets' is empty; name each client's dataset file "
+            "(a deployment's clients name theirs in their SuperNode's dataset-path)"
+        )
+    for path in client_files(config).values():
+        check_client_dataset(
+            load_source(path), str(path), config.observation_dim, config.action_low, config.action_high
+        )
     task = run_task(config)
     if task.evaluates_online:
         assert isinstance(task, OfflineTask)

@@ -43,9 +43,22 @@ class AggregatedRound:
     dropped: list[str]  # clients asked this round whose reply was lost or refused
 
 
-ROUND_COLUMNS = ("round", "server_return", "server_return_std", "normalized_score", "success_rate", "collision_rate",
-                 "clients_used", "clients_dropped", "dropped_clients", "weight_entropy", "max_weight",
-                 "max_weight_client", "round_wall_s", "elapsed_s")
+ROUND_COLUMNS = (
+    "round",
+    "server_return",
+    "server_return_std",
+    "normalized_score",
+    "success_rate",
+    "collision_rate",
+    "clients_used",
+    "clients_dropped",
+    "dropped_clients",
+    "weight_entropy",
+    "max_weight",
+    "max_weight_client",
+    "round_wall_s",
+    "elapsed_s",
+)
 # Per-client columns are "<field>/<client>": every field of the client report's LocalMetrics, and its weights.
 CLIENT_FIELDS = (*METRIC_FIELDS, "actor_weight", "critic_weight")
 NOT_EVALUATED = "the policy was not evaluated online (task offline without eval_env)"
@@ -61,39 +74,69 @@ def write_resolved_config(run_dir: Path, config: ExperimentConfig) -> Path:
 class RunRecorder:
     """Collects one row per round and keeps every output file current (each written atomically)."""
 
-    def __init__(self, run_dir: Path, config: ExperimentConfig, references: tuple[float, float],
-                 client_levels: dict[str, str] | None = None, resume_after: int = 0,
-                 reports_success: bool = False) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        config: ExperimentConfig,
+        references: tuple[float, float],
+        client_levels: dict[str, str] | None = None,
+        resume_after: int = 0,
+        reports_success: bool = False,
+    ) -> None:
         self.run_dir, self.config, self.references = run_dir, config, references
         self.reports_success = reports_success
         self.client_levels = client_levels or {}
         # A resumed run keeps the rows of the rounds its checkpoint covers, and only those.
-        self.rows: list[dict[str, Any]] = [row for row in read_metrics(run_dir / "metrics.csv")
-                                           if row["round"] <= resume_after]
+        self.rows: list[dict[str, Any]] = [
+            row for row in read_metrics(run_dir / "metrics.csv") if row["round"] <= resume_after
+        ]
         self.started = time.monotonic()
         run_dir.mkdir(parents=True, exist_ok=True)
         self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
 
-    def record_round(self, server_round: int, aggregated: AggregatedRound | None, evaluation: EpisodeStats | None,
-                     round_wall_s: float, extra_columns: dict[str, float] | None = None) -> str:
+    def record_round(
+        self,
+        server_round: int,
+        aggregated: AggregatedRound | None,
+        evaluation: EpisodeStats | None,
+        round_wall_s: float,
+        extra_columns: dict[str, float] | None = None,
+    ) -> str:
         """Store the round and return its one-line progress summary; ``extra_columns`` are "<what>/<group>"
         columns of the row (the individual baseline's score per behaviour level)."""
         clients = aggregated.clients if aggregated else []
         dropped = aggregated.dropped if aggregated else []
-        row: dict[str, Any] = {"round": server_round, "clients_used": len(clients), "clients_dropped": len(dropped),
-                               "dropped_clients": " ".join(dropped), "round_wall_s": round(round_wall_s, 3),
-                               "elapsed_s": round(time.monotonic() - self.started, 3)}
+        row: dict[str, Any] = {
+            "round": server_round,
+            "clients_used": len(clients),
+            "clients_dropped": len(dropped),
+            "dropped_clients": " ".join(dropped),
+            "round_wall_s": round(round_wall_s, 3),
+            "elapsed_s": round(time.monotonic() - self.started, 3),
+        }
         if evaluation is not None:
-            row.update(server_return=evaluation.mean_return, server_return_std=evaluation.std_return,
-                       normalized_score=self.normalized(evaluation.mean_return),
-                       success_rate=evaluation.success_rate, collision_rate=evaluation.collision_rate)
+            row.update(
+                server_return=evaluation.mean_return,
+                server_return_std=evaluation.std_return,
+                normalized_score=self.normalized(evaluation.mean_return),
+                success_rate=evaluation.success_rate,
+                collision_rate=evaluation.collision_rate,
+            )
         if aggregated and clients:
             best = int(aggregated.actor_weights.argmax())
-            row.update(weight_entropy=weight_entropy(aggregated.actor_weights),
-                       max_weight=float(aggregated.actor_weights[best]), max_weight_client=clients[best].name)
-            for client, actor_weight, critic_weight in zip(clients, aggregated.actor_weights, aggregated.critic_weights):
-                values = {**asdict(client.metrics), "actor_weight": float(actor_weight),
-                          "critic_weight": float(critic_weight)}
+            row.update(
+                weight_entropy=weight_entropy(aggregated.actor_weights),
+                max_weight=float(aggregated.actor_weights[best]),
+                max_weight_client=clients[best].name,
+            )
+            for client, actor_weight, critic_weight in zip(
+                clients, aggregated.actor_weights, aggregated.critic_weights
+            ):
+                values = {
+                    **asdict(client.metrics),
+                    "actor_weight": float(actor_weight),
+                    "critic_weight": float(critic_weight),
+                }
                 row.update({f"{name}/{client.name}": values[name] for name in CLIENT_FIELDS})
         row.update(extra_columns or {})
         self.rows.append(row)
@@ -118,7 +161,9 @@ class RunRecorder:
             level = self.client_levels.get(row["max_weight_client"])
             who = f"{row['max_weight_client']}" + (f" [{level}]" if level else "")
             parts.append(f"w_max {row['max_weight']:.2f} {who}  H(w) {row['weight_entropy']:.2f}")
-        parts.append(f"clients {row['clients_used']}" + (f" (-{row['clients_dropped']})" if row["clients_dropped"] else ""))
+        parts.append(
+            f"clients {row['clients_used']}" + (f" (-{row['clients_dropped']})" if row["clients_dropped"] else "")
+        )
         parts.append(f"{row['round_wall_s']:.1f}s")
         return " | ".join(parts)
 
@@ -138,8 +183,9 @@ class RunRecorder:
         with atomic_open(self.run_dir / "metrics.csv", "w") as stream:
             stream.write(buffer.getvalue())
 
-    def finish(self, final_evaluation: EpisodeStats | None, final_round: int,
-               extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    def finish(
+        self, final_evaluation: EpisodeStats | None, final_round: int, extra: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
         if final_evaluation is None:
             return self.finish_unevaluated(final_round, extra)
         summary = {
@@ -162,9 +208,16 @@ class RunRecorder:
     def finish_unevaluated(self, final_round: int, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         """The summary of a run with no environment to run its policy in (task offline without eval_env): what
         the server has, J_i, J_fed, weights and losses, is in metrics.csv; the policy is exported."""
-        summary = {**self._identity(final_round), "status": "finished", "evaluated_online": False,
-                   "evaluation": NOT_EVALUATED, "final_return": None, "final_normalized_score": None,
-                   "final_eval_episodes": 0, **(extra or {})}
+        summary = {
+            **self._identity(final_round),
+            "status": "finished",
+            "evaluated_online": False,
+            "evaluation": NOT_EVALUATED,
+            "final_return": None,
+            "final_normalized_score": None,
+            "final_eval_episodes": 0,
+            **(extra or {}),
+        }
         self.plot()
         self.tensorboard.close()
         write_json(self.run_dir / "summary.json", summary)
@@ -178,33 +231,57 @@ class RunRecorder:
         return summary
 
     def _identity(self, final_round: int) -> dict[str, Any]:
-        return {"config_name": self.config.name, "task": self.config.task, "algorithm": self.config.algorithm,
-                "seed": self.config.seed, "rounds": final_round, "wall_time_s": time.monotonic() - self.started,
-                "run_dir": str(self.run_dir), "reports_success": self.reports_success,
-                "client_levels": self.client_levels}
+        return {
+            "config_name": self.config.name,
+            "task": self.config.task,
+            "algorithm": self.config.algorithm,
+            "seed": self.config.seed,
+            "rounds": final_round,
+            "wall_time_s": time.monotonic() - self.started,
+            "run_dir": str(self.run_dir),
+            "reports_success": self.reports_success,
+            "client_levels": self.client_levels,
+        }
 
     def plot(self) -> None:
         evaluated = [r for r in self.rows if "server_return" in r]
         figure, axis = plt.subplots(figsize=(6, 4))
         rounds = [r["round"] for r in evaluated]
         scores = np.array([r["normalized_score"] for r in evaluated], dtype=np.float64)
-        spread = np.array([self.normalized(r["server_return"] + r["server_return_std"]) - self.normalized(
-            r["server_return"]) for r in evaluated], dtype=np.float64)  # one std of the episodes' returns, scored
+        spread = np.array(
+            [
+                self.normalized(r["server_return"] + r["server_return_std"]) - self.normalized(r["server_return"])
+                for r in evaluated
+            ],
+            dtype=np.float64,
+        )  # one std of the episodes' returns, scored
         colour = ALGORITHM_COLOURS.get(self.config.algorithm)
         axis.plot(rounds, scores, marker=".", color=colour, label=f"{self.config.algorithm}: mean over episodes")
-        axis.fill_between(rounds, scores - spread, scores + spread, color=colour, alpha=0.2, linewidth=0,
-                          label="± one std over the evaluation episodes")
+        axis.fill_between(
+            rounds,
+            scores - spread,
+            scores + spread,
+            color=colour,
+            alpha=0.2,
+            linewidth=0,
+            label="± one std over the evaluation episodes",
+        )
         if evaluated:
             axis.legend(fontsize="small")
-        axis.set(xlabel="round", ylabel="normalized score of the federated policy",
-                 title=f"{self.config.task}: {self.config.algorithm}")
+        axis.set(
+            xlabel="round",
+            ylabel="normalized score of the federated policy",
+            title=f"{self.config.task}: {self.config.algorithm}",
+        )
         axis.grid(alpha=0.3)
         self._save_figure(figure, "server_return.png")
 
         names = sorted({key.split("/", 1)[1] for r in self.rows for key in r if key.startswith("actor_weight/")})
         figure, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for axis, field, label in ((axes[0], "actor_weight", "actor weight $w_i$"),
-                                   (axes[1], "local_decay", "local-loss weight (decay)")):
+        for axis, field, label in (
+            (axes[0], "actor_weight", "actor weight $w_i$"),
+            (axes[1], "local_decay", "local-loss weight (decay)"),
+        ):
             self._plot_by_level(axis, names, field)
             axis.set(xlabel="round", ylabel=label)
             axis.grid(alpha=0.3)
@@ -281,13 +358,18 @@ def _parse(value: str) -> Any:
             return value
 
 
-def save_checkpoint(run_dir: Path, server_round: int, actor_vector: np.ndarray, critic_vector: np.ndarray,
-                    fingerprints: tuple[str, str]) -> Path:
+def save_checkpoint(
+    run_dir: Path, server_round: int, actor_vector: np.ndarray, critic_vector: np.ndarray, fingerprints: tuple[str, str]
+) -> Path:
     """The federated actor and critic after ``server_round``; overwritten atomically each round."""
     path = run_dir / "checkpoints" / "latest.pt"
-    payload = {"round": server_round, "actor": torch.from_numpy(actor_vector.copy()),
-               "critic": torch.from_numpy(critic_vector.copy()), "actor_fingerprint": fingerprints[0],
-               "critic_fingerprint": fingerprints[1]}
+    payload = {
+        "round": server_round,
+        "actor": torch.from_numpy(actor_vector.copy()),
+        "critic": torch.from_numpy(critic_vector.copy()),
+        "actor_fingerprint": fingerprints[0],
+        "critic_fingerprint": fingerprints[1],
+    }
     write_with(path, lambda stream: torch.save(payload, stream))
     return path
 
@@ -329,15 +411,30 @@ def numpy_policy(path: Path) -> Callable[[np.ndarray], np.ndarray]:
 
 
 # What torch.load raises on a truncated, empty or foreign file: EOF, a broken zip, unpickling, missing keys.
-DAMAGED_FILE_ERRORS = (OSError, EOFError, RuntimeError, ValueError, TypeError, KeyError, AttributeError, IndexError,
-                       pickle.UnpicklingError)
+DAMAGED_FILE_ERRORS = (
+    OSError,
+    EOFError,
+    RuntimeError,
+    ValueError,
+    TypeError,
+    KeyError,
+    AttributeError,
+    IndexError,
+    pickle.UnpicklingError,
+)
 
 
 def load_checkpoint(path: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]]:
     try:
         payload = torch.load(path, weights_only=True)
-        return (int(payload["round"]), payload["actor"].numpy(), payload["critic"].numpy(),
-                (str(payload["actor_fingerprint"]), str(payload["critic_fingerprint"])))
+        return (
+            int(payload["round"]),
+            payload["actor"].numpy(),
+            payload["critic"].numpy(),
+            (str(payload["actor_fingerprint"]), str(payload["critic_fingerprint"])),
+        )
     except DAMAGED_FILE_ERRORS as error:
-        raise ConfigError(f"{path}: not a readable checkpoint ({type(error).__name__}: "
-                          f"{' '.join(str(error).split())[:200]}); restore it, or start a new run") from None
+        raise ConfigError(
+            f"{path}: not a readable checkpoint ({type(error).__name__}: "
+            f"{' '.join(str(error).split())[:200]}); restore it, or start a new run"
+        ) from None

@@ -4,8 +4,9 @@ A cell is the runs that differ only in their seed (an experiment names its cells
 by their config). For each cell: the final and the best normalized score of the federated (or baseline)
 policy as mean ± std over seeds (std over seeds, ddof 0, as CORL reports), the interquartile mean with
 a 95% stratified-bootstrap interval (rliable), the final success rate where the task has one, and the
-wall time (the sum of its rounds' ``round_wall_s``). The individual baseline is also reported per behaviour level. Outputs, each written
-atomically: ``results.json``, ``report.md``, ``curves.png`` (mean line, std band over seeds) and, where
+wall time (the sum of its rounds' ``round_wall_s``). The individual baseline is also reported per behaviour
+level. Outputs, each written atomically: ``results.json``, ``report.md``, ``curves.png`` (mean line, std band
+over seeds) and, where
 FEDORA-style weights exist, ``weights_by_level.png`` (client weights and local decay averaged per
 behaviour level, the paper's Fig. 10).
 """
@@ -45,6 +46,8 @@ Warn = Callable[[str], None]
 
 def warn_on_stderr(message: str) -> None:
     print(f"fedora: warning: {message}", file=sys.stderr)
+
+
 PRESET_SWITCHES = {switch for preset in ALGORITHM_PRESETS.values() for switch in preset}
 
 
@@ -73,8 +76,11 @@ def find_runs(paths: Sequence[Path], warn: Warn = warn_on_stderr) -> list[Finish
     for path in map(Path, paths):
         if not path.is_dir():
             raise ConfigError(f"{path}: no such run or experiment directory")
-        candidates = [path] if (path / "summary.json").is_file() else sorted(
-            summary.parent for summary in path.rglob("summary.json"))
+        candidates = (
+            [path]
+            if (path / "summary.json").is_file()
+            else sorted(summary.parent for summary in path.rglob("summary.json"))
+        )
         for run_dir in candidates:
             if run_dir.resolve() not in found:
                 found[run_dir.resolve()] = load_run(run_dir, warn)
@@ -96,9 +102,12 @@ def load_run(run_dir: Path, warn: Warn = warn_on_stderr) -> FinishedRun:
         raise ConfigError(f"{config_file}: expected a run's config, a mapping of field: value with a whole seed")
     summary = read_summary(run_dir) or {}
     score = summary.get("final_normalized_score")
-    if summary.get("status", "finished") == "finished" and not (isinstance(score, int | float) and math.isfinite(score)):
-        raise ConfigError(f"{run_dir / 'summary.json'}: a finished run's summary without a finite "
-                          f"final_normalized_score ({score!r})")
+    if summary.get("status", "finished") == "finished" and not (
+        isinstance(score, int | float) and math.isfinite(score)
+    ):
+        raise ConfigError(
+            f"{run_dir / 'summary.json'}: a finished run's summary without a finite final_normalized_score ({score!r})"
+        )
     rows, damaged = read_metric_rows(run_dir / "metrics.csv")
     if damaged:
         warn(f"{run_dir / 'metrics.csv'}: left out damaged line(s) {', '.join(map(str, damaged[:5]))}")
@@ -134,15 +143,19 @@ def group_cells(runs: list[FinishedRun], warn: Warn = warn_on_stderr) -> dict[st
 
 def stats(per_seed: dict[int, float]) -> dict[str, Any]:
     values = np.array(list(per_seed.values()), dtype=np.float64)
-    return {"mean": float(values.mean()), "std": float(values.std()), "per_seed": {str(k): v for k, v in
-                                                                                   per_seed.items()}}
+    return {
+        "mean": float(values.mean()),
+        "std": float(values.std()),
+        "per_seed": {str(k): v for k, v in per_seed.items()},
+    }
 
 
 def iqm_interval(values: Sequence[float]) -> dict[str, float]:
     """IQM over seeds with its 95% stratified-bootstrap interval (rliable)."""
     scores = np.asarray(values, dtype=np.float64)[:, None]  # runs x tasks
-    point, interval = rly.get_interval_estimates({"cell": scores}, lambda x: np.array([rly_metrics.aggregate_iqm(x)]),
-                                                 reps=BOOTSTRAP_REPS)
+    point, interval = rly.get_interval_estimates(
+        {"cell": scores}, lambda x: np.array([rly_metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS
+    )
     return {"iqm": float(point["cell"][0]), "low": float(interval["cell"][0][0]), "high": float(interval["cell"][1][0])}
 
 
@@ -162,25 +175,37 @@ def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr)
     }
     if not finished:
         return result
-    result["final_normalized_score"] = stats({run.seed: float(run.summary["final_normalized_score"])
-                                              for run in finished})
+    result["final_normalized_score"] = stats(
+        {run.seed: float(run.summary["final_normalized_score"]) for run in finished}
+    )
     for run in finished:
         if not run.curve():
             warn(f"{run.run_dir}: metrics.csv holds no evaluated round, so its best score is unknown (null)")
-    result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan)
-                                             for run in finished})
+    result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan) for run in finished})
     result["final_normalized_score_iqm"] = iqm_interval([run.summary["final_normalized_score"] for run in finished])
     if all(run.summary.get("reports_success") for run in finished):
         result["final_success_rate"] = stats({run.seed: float(run.summary["final_success_rate"]) for run in finished})
-    levels = sorted({key.split("/", 1)[1] for run in finished for row in run.rows for key in row
-                     if key.startswith("normalized_score/")})
+    levels = sorted(
+        {
+            key.split("/", 1)[1]
+            for run in finished
+            for row in run.rows
+            for key in row
+            if key.startswith("normalized_score/")
+        }
+    )
     if levels:  # the individual baseline: each behaviour level's clients on their own
-        result["by_level"] = {level: {
-            "final_normalized_score": stats({run.seed: float(run.summary["final_normalized_score_by_level"][level])
-                                             for run in finished}),
-            "best_normalized_score": stats({run.seed: max(run.curve(f"normalized_score/{level}").values())
-                                            for run in finished}),
-        } for level in levels}
+        result["by_level"] = {
+            level: {
+                "final_normalized_score": stats(
+                    {run.seed: float(run.summary["final_normalized_score_by_level"][level]) for run in finished}
+                ),
+                "best_normalized_score": stats(
+                    {run.seed: max(run.curve(f"normalized_score/{level}").values()) for run in finished}
+                ),
+            }
+            for level in levels
+        }
     result["curve"] = mean_curve([run.curve() for run in finished])
     weights = level_series(finished)
     if weights:
@@ -217,11 +242,19 @@ def level_series(runs: list[FinishedRun]) -> dict[str, dict[str, dict[str, list[
 
 def _has_fedora_weights(runs: list[FinishedRun]) -> bool:
     return str(runs[0].config.get("weighting")) not in ("uniform", "dataset-size") or bool(
-        runs[0].config.get("local_decay"))
+        runs[0].config.get("local_decay")
+    )
 
 
-def write_report(paths: Sequence[Path], out: Path, title: str, command: str, note: str = "",
-                 order: Sequence[str] = (), warn: Warn = warn_on_stderr) -> dict[str, Any]:
+def write_report(
+    paths: Sequence[Path],
+    out: Path,
+    title: str,
+    command: str,
+    note: str = "",
+    order: Sequence[str] = (),
+    warn: Warn = warn_on_stderr,
+) -> dict[str, Any]:
     """results.json, report.md and the figures for the runs under ``paths``, into ``out``; cells named in
     ``order`` (an experiment's grid order) first, in that order, the rest by algorithm (as ALGORITHMS lists
     them: FEDORA, its variants, the baselines), then name."""
@@ -235,12 +268,22 @@ def write_report(paths: Sequence[Path], out: Path, title: str, command: str, not
 
     names = sorted(grouped, key=position)
     cells = [json_safe(cell_result(name, grouped[name], warn)) for name in names]
-    results = {"title": title, "command": command, "note": note, "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-               "cells": cells}
+    results = {
+        "title": title,
+        "command": command,
+        "note": note,
+        "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "cells": cells,
+    }
     out.mkdir(parents=True, exist_ok=True)
-    figures = [name for name, made in (("curves.png", plot_curves(cells, out / "curves.png")),
-                                       ("weights_by_level.png", plot_weights(cells, out / "weights_by_level.png")))
-               if made]
+    figures = [
+        name
+        for name, made in (
+            ("curves.png", plot_curves(cells, out / "curves.png")),
+            ("weights_by_level.png", plot_weights(cells, out / "weights_by_level.png")),
+        )
+        if made
+    ]
     write_json(out / "results.json", results)
     write_with(out / "report.md", lambda stream: stream.write(markdown(results, figures).encode()))
     return results
@@ -278,15 +321,32 @@ def results_table(cells: list[dict[str, Any]]) -> str:
             rows.append([cell["name"], "0 finished", "", "", "", ""] + ([""] if success else []) + [""])
             continue
         iqm = cell["final_normalized_score_iqm"]
-        row = [cell["name"], _seeds(cell), str(cell["rounds"]), _pm(cell["final_normalized_score"]),
-               _pm(cell["best_normalized_score"]), f"{iqm['iqm']:.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]"]
-        row += [_pm(cell["final_success_rate"], percent=True) if "final_success_rate" in cell else ""] if success else []
+        row = [
+            cell["name"],
+            _seeds(cell),
+            str(cell["rounds"]),
+            _pm(cell["final_normalized_score"]),
+            _pm(cell["best_normalized_score"]),
+            f"{iqm['iqm']:.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]",
+        ]
+        row += (
+            [_pm(cell["final_success_rate"], percent=True) if "final_success_rate" in cell else ""] if success else []
+        )
         row += [f"{cell['wall_time_s']['mean']:.0f} s"]
         rows.append(row)
         for level, scores in cell.get("by_level", {}).items():
-            rows.append([f"{cell['name']} [{level} clients]", _seeds(cell), str(cell["rounds"]),
-                         _pm(scores["final_normalized_score"]), _pm(scores["best_normalized_score"]), ""]
-                        + ([""] if success else []) + [""])
+            rows.append(
+                [
+                    f"{cell['name']} [{level} clients]",
+                    _seeds(cell),
+                    str(cell["rounds"]),
+                    _pm(scores["final_normalized_score"]),
+                    _pm(scores["best_normalized_score"]),
+                    "",
+                ]
+                + ([""] if success else [])
+                + [""]
+            )
     return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
 
 
@@ -345,8 +405,11 @@ def plot_curves(cells: list[dict[str, Any]], path: Path) -> bool:
         colour = _colour(cell, drawn, index)
         axis.plot(rounds, mean, color=colour, label=f"{cell['name']} ({len(cell['seeds'])} seeds)")
         axis.fill_between(rounds, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
-    axis.set(xlabel="round", ylabel="normalized score (mean, band: ± std over seeds)",
-             title=f"{drawn[0]['task']}: the learned policy over the rounds")
+    axis.set(
+        xlabel="round",
+        ylabel="normalized score (mean, band: ± std over seeds)",
+        title=f"{drawn[0]['task']}: the learned policy over the rounds",
+    )
     axis.grid(alpha=0.3)
     axis.legend(fontsize="small")
     _save(figure, path)
@@ -359,13 +422,16 @@ def plot_weights(cells: list[dict[str, Any]], path: Path) -> bool:
         return False
     figure, axes = plt.subplots(len(drawn), 2, figsize=(11, 3.2 * len(drawn)), squeeze=False)
     for row, cell in zip(axes, drawn):
-        for axis, field, label in ((row[0], "actor_weight", "actor weight $w_i$"),
-                                   (row[1], "local_decay", "local-loss weight (decay)")):
+        for axis, field, label in (
+            (row[0], "actor_weight", "actor weight $w_i$"),
+            (row[1], "local_decay", "local-loss weight (decay)"),
+        ):
             for level, curve in cell["weights_by_level"].get(field, {}).items():
                 rounds, mean, std = (np.array(curve[key]) for key in ("round", "mean", "std"))
                 axis.plot(rounds, mean, color=LEVEL_COLOURS.get(level), label=level)
-                axis.fill_between(rounds, mean - std, mean + std, color=LEVEL_COLOURS.get(level), alpha=0.15,
-                                  linewidth=0)
+                axis.fill_between(
+                    rounds, mean - std, mean + std, color=LEVEL_COLOURS.get(level), alpha=0.15, linewidth=0
+                )
             axis.set(xlabel="round", ylabel=label, title=f"{cell['name']}: mean per level (band: ± std over seeds)")
             axis.grid(alpha=0.3)
         row[0].legend(fontsize="small")

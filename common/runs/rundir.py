@@ -49,8 +49,9 @@ def new_run_dir(config: ExperimentConfig) -> Path:
                 continue
             return run_dir.resolve()
     except OSError as error:
-        raise ConfigError(f"{base.parent}: field 'output_dir' = {config.output_dir!r} cannot hold a run directory "
-                          f"({error.strerror})") from None
+        raise ConfigError(
+            f"{base.parent}: field 'output_dir' = {config.output_dir!r} cannot hold a run directory ({error.strerror})"
+        ) from None
     raise FileExistsError(f"{base}: no free run-directory name")
 
 
@@ -63,8 +64,10 @@ def claim_run_dir(run_dir: Path, config: ExperimentConfig) -> Path:
     already belongs to another config is refused, naming the fields. Returns ``config.yaml``."""
     differing = recorded_differences(run_dir, config)
     if differing:
-        raise ConfigError(f"{run_dir}: this run directory belongs to a run with other values of field(s) "
-                          f"{', '.join(differing)}; use another directory, or delete that one")
+        raise ConfigError(
+            f"{run_dir}: this run directory belongs to a run with other values of field(s) "
+            f"{', '.join(differing)}; use another directory, or delete that one"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / RUN_RECORD
     record = json.loads(path.read_text()) if path.is_file() else {"run_key": new_run_key()}
@@ -76,16 +79,24 @@ def claim_run_dir(run_dir: Path, config: ExperimentConfig) -> Path:
 def recorded_differences(run_dir: Path, config: ExperimentConfig) -> list[str]:
     """The fields (but where it lives) in which ``config`` differs from what ``run_dir`` records: its
     ``config.yaml`` and the config its run started with; empty for a directory that records none."""
-    records = [(recorded, same_run) for recorded, same_run in (
-        (_recorded_yaml(run_dir / "config.yaml"), PLACE_FIELDS),
-        (started_config(run_dir), PLACE_FIELDS + EXTENDABLE_FIELDS)) if recorded is not None]
+    records = [
+        (recorded, same_run)
+        for recorded, same_run in (
+            (_recorded_yaml(run_dir / "config.yaml"), PLACE_FIELDS),
+            (started_config(run_dir), PLACE_FIELDS + EXTENDABLE_FIELDS),
+        )
+        if recorded is not None
+    ]
     if not records:  # a new directory: no config to compare (most of a grid being planned)
         return []
     planned = to_dict(config)
     differing: list[str] = []
     for recorded, same_run in records:
-        differing += [key for key, value in planned.items()
-                      if key not in same_run and key not in differing and recorded.get(key) != value]
+        differing += [
+            key
+            for key, value in planned.items()
+            if key not in same_run and key not in differing and recorded.get(key) != value
+        ]
     return differing
 
 
@@ -113,11 +124,16 @@ def check_started_with(run_dir: Path, config: ExperimentConfig, config_file: Pat
     started = started_config(run_dir)
     if started is None:
         return
-    differing = [key for key, value in to_dict(config).items()
-                 if key not in PLACE_FIELDS + EXTENDABLE_FIELDS and started.get(key) != value]
+    differing = [
+        key
+        for key, value in to_dict(config).items()
+        if key not in PLACE_FIELDS + EXTENDABLE_FIELDS and started.get(key) != value
+    ]
     if differing:
-        raise ConfigError(f"{config_file}: differs in field(s) {', '.join(differing)} from the config this run "
-                          f"started with ({run_dir / RUN_RECORD}); restore them, or start a new run")
+        raise ConfigError(
+            f"{config_file}: differs in field(s) {', '.join(differing)} from the config this run "
+            f"started with ({run_dir / RUN_RECORD}); restore them, or start a new run"
+        )
 
 
 def _recorded_yaml(path: Path) -> dict[str, Any] | None:
@@ -140,8 +156,9 @@ def read_summary(run_dir: Path) -> dict[str, Any] | None:
     try:
         summary = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ConfigError(f"{path}: not a readable run summary ({error}); delete it to let --resume finish the "
-                          "run") from None
+        raise ConfigError(
+            f"{path}: not a readable run summary ({error}); delete it to let --resume finish the run"
+        ) from None
     if not isinstance(summary, dict):
         raise ConfigError(f"{path}: expected a mapping, found a {type(summary).__name__}")
     return summary

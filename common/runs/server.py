@@ -61,8 +61,7 @@ def sample_clients(names: Sequence[str], wanted: int, seed: int, server_round: i
     ordered = sorted(names)
     if wanted >= len(ordered):
         return ordered
-    picks = np.random.default_rng([sampling_seed(seed), server_round]).choice(len(ordered), size=wanted,
-                                                                               replace=False)
+    picks = np.random.default_rng([sampling_seed(seed), server_round]).choice(len(ordered), size=wanted, replace=False)
     return [ordered[index] for index in sorted(picks)]
 
 
@@ -89,8 +88,10 @@ def resume_point(run_dir: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str,
     missing = sorted(set(range(1, point[0] + 1)) - {int(row["round"]) for row in rows})
     if missing:
         lines = f"; its line(s) {', '.join(map(str, damaged[:5]))} are damaged" if damaged else ""
-        raise ConfigError(f"{metrics}: holds no record of {_rounds(missing)}, which {checkpoint} covers (it is after "
-                          f"round {point[0]}){lines}; restore the file, or start a new run")
+        raise ConfigError(
+            f"{metrics}: holds no record of {_rounds(missing)}, which {checkpoint} covers (it is after "
+            f"round {point[0]}){lines}; restore the file, or start a new run"
+        )
     return point
 
 
@@ -105,9 +106,17 @@ def _rounds(numbers: list[int]) -> str:
 class FederatedServer:
     """Holds pi_fed and Q_fed and applies FEDORA's (or a baseline's) aggregation rule."""
 
-    def __init__(self, config: ExperimentConfig, task: Task, spec: ModelSpec, recorder: RunRecorder,
-                 actor_vector: np.ndarray, critic_vector: np.ndarray, completed_rounds: int = 0,
-                 known_sizes: dict[str, int] | None = None) -> None:
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        task: Task,
+        spec: ModelSpec,
+        recorder: RunRecorder,
+        actor_vector: np.ndarray,
+        critic_vector: np.ndarray,
+        completed_rounds: int = 0,
+        known_sizes: dict[str, int] | None = None,
+    ) -> None:
         self.config, self.task, self.spec, self.recorder = config, task, spec, recorder
         self.known_sizes = known_sizes or {}  # |D_i| the server knows (a partition on its host), by client name
         self.run_key = run_key(recorder.run_dir)
@@ -130,10 +139,18 @@ class FederatedServer:
         if point is not None:
             completed, actor_vector, critic_vector, fingerprints = point
             if fingerprints != (spec.actor_fingerprint(), spec.critic_fingerprint()):
-                raise ConfigError(f"{run_dir / 'checkpoints' / 'latest.pt'}: checkpoint is for model layout "
-                                  f"{fingerprints}, not this config's")
-        recorder = RunRecorder(run_dir, config, reference_returns(config), client_levels_by_name(config),
-                               resume_after=completed, reports_success=task.reports_success)
+                raise ConfigError(
+                    f"{run_dir / 'checkpoints' / 'latest.pt'}: checkpoint is for model layout "
+                    f"{fingerprints}, not this config's"
+                )
+        recorder = RunRecorder(
+            run_dir,
+            config,
+            reference_returns(config),
+            client_levels_by_name(config),
+            resume_after=completed,
+            reports_success=task.reports_success,
+        )
         # task offline: |D_i| is checked only against sizes an operator declares, never read from the clients' data
         known_sizes = {} if is_offline(config) else client_sizes_by_name(config)
         return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, known_sizes)
@@ -146,8 +163,13 @@ class FederatedServer:
         """Why a reply must not enter the average (garbage, wrong model, non-finite values), or None."""
         for label, vector, fingerprint, expected, length in (
             ("actor", report.update.actor_vector, report.actor_fingerprint, self.fingerprints[0], self.actor_length),
-            ("critic", report.update.critic_vector, report.critic_fingerprint, self.fingerprints[1],
-             self.critic_length),
+            (
+                "critic",
+                report.update.critic_vector,
+                report.critic_fingerprint,
+                self.fingerprints[1],
+                self.critic_length,
+            ),
         ):
             reason = check_vector(vector, length, fingerprint, expected)
             if reason is not None:
@@ -163,7 +185,8 @@ class FederatedServer:
         return None
 
     def aggregate(self, reports: list[ClientReport], failures: list[str], server_round: int = 0) -> AggregatedRound:
-        """w_i from J_i and |D_i|; pi_fed = sum w_i pi_i, Q_fed = sum w_i Q_i. Too few usable replies: keep the model."""
+        """w_i from J_i and |D_i|; pi_fed = sum w_i pi_i, Q_fed = sum w_i Q_i. Too few usable replies: keep the
+        model."""
         usable, dropped = [], list(failures)
         for report in sorted(reports, key=lambda r: r.name):  # the same sums whatever order replies arrived in
             reason = self.rejection_reason(report)
@@ -173,16 +196,24 @@ class FederatedServer:
                 log.warning("dropping the reply of %s from this round: %s", report.name, reason)
                 dropped.append(report.name)
         if len(usable) < self.config.min_fit_clients:
-            log.warning("only %d usable replies (min_fit_clients=%d): keeping the previous federated model",
-                        len(usable), self.config.min_fit_clients)
+            log.warning(
+                "only %d usable replies (min_fit_clients=%d): keeping the previous federated model",
+                len(usable),
+                self.config.min_fit_clients,
+            )
             return AggregatedRound([], np.zeros(0), np.zeros(0), dropped)
-        actor_weights, critic_weights = (self.weights(usable, temperature) for temperature in
-                                         (self.config.actor_temperature, self.config.critic_temperature))
+        actor_weights, critic_weights = (
+            self.weights(usable, temperature)
+            for temperature in (self.config.actor_temperature, self.config.critic_temperature)
+        )
         if not (np.all(np.isfinite(actor_weights)) and np.all(np.isfinite(critic_weights))):
-            raise RunFailed(f"the server's weights are not finite (actor {actor_weights.tolist()}, critic "
-                            f"{critic_weights.tolist()}); check actor_temperature and critic_temperature")
-        actor_vector, critic_vector = self.aggregation.combine(usable, actor_weights, critic_weights,
-                                                               self.actor_vector, self.critic_vector, server_round)
+            raise RunFailed(
+                f"the server's weights are not finite (actor {actor_weights.tolist()}, critic "
+                f"{critic_weights.tolist()}); check actor_temperature and critic_temperature"
+            )
+        actor_vector, critic_vector = self.aggregation.combine(
+            usable, actor_weights, critic_weights, self.actor_vector, self.critic_vector, server_round
+        )
         if not (np.all(np.isfinite(actor_vector)) and np.all(np.isfinite(critic_vector))):
             raise RunFailed("the federated model is not finite after averaging finite replies")
         self.actor_vector, self.critic_vector = actor_vector, critic_vector
@@ -197,18 +228,27 @@ class FederatedServer:
             sizes = clip_sizes(sizes, config.dataset_size_ratio)
         assert config.weighting is not None  # resolve() filled it from the algorithm's preset
         try:
-            weights = client_weights(values, sizes, temperature, config.weighting,
-                                     guard_band=config.value_guard_band if config.value_guard else None,
-                                     mean_rewards=[r.metrics.dataset_mean_reward for r in reports])
+            weights = client_weights(
+                values,
+                sizes,
+                temperature,
+                config.weighting,
+                guard_band=config.value_guard_band if config.value_guard else None,
+                mean_rewards=[r.metrics.dataset_mean_reward for r in reports],
+            )
         except ValueError as error:  # a reward-based rule on rewards it is not defined for
             raise RunFailed(f"weighting {config.weighting!r}: {error}") from None
         if config.max_client_weight * len(reports) < 1.0:
-            log.warning("%d usable replies cannot meet max_client_weight=%g: weighting them evenly", len(reports),
-                        config.max_client_weight)
+            log.warning(
+                "%d usable replies cannot meet max_client_weight=%g: weighting them evenly",
+                len(reports),
+                config.max_client_weight,
+            )
         return cap_weights(weights, config.max_client_weight)
 
-    def complete_round(self, server_round: int, reports: list[ClientReport], failures: list[str],
-                       round_wall_s: float) -> str:
+    def complete_round(
+        self, server_round: int, reports: list[ClientReport], failures: list[str], round_wall_s: float
+    ) -> str:
         """The end of round ``server_round`` (counted from the run's start), in order: aggregate, evaluate when
         due, record, checkpoint; after the last round, export the policy and write the summary. Returns the
         round's progress line; raises :class:`RunFailed` (after writing a failed summary) when the round
@@ -237,9 +277,12 @@ class FederatedServer:
         never_used = sorted(set(self.recorder.client_levels) - participants)
         extra = {"clients_never_used": never_used, **privacy_summary(self.config, final_round)}
         if not participants:
-            summary = self.recorder.fail("no round aggregated any client reply, so the federated model is still "
-                                         "the initial one (see dropped_clients in metrics.csv and the logs)",
-                                         final_round, extra)
+            summary = self.recorder.fail(
+                "no round aggregated any client reply, so the federated model is still "
+                "the initial one (see dropped_clients in metrics.csv and the logs)",
+                final_round,
+                extra,
+            )
             return f"run failed: {summary['reason']}"
         if evaluation is None and self.task.evaluates_online:
             evaluation = self.evaluate(self.config.final_eval_episodes, evaluation_seed(self.config.seed, final_round))
@@ -249,10 +292,15 @@ class FederatedServer:
         if evaluation is None:
             return f"final: {NOT_EVALUATED}; policy exported to {self.recorder.run_dir / 'policy.npz'}{absent}"
         score = summary["final_normalized_score"]
-        scored = "no normalized score (no reference returns)" if score is None or math.isnan(score) else \
-            f"normalized score {score:.1f}"
-        return (f"final: return {summary['final_return']:.2f}, {scored} over {self.config.final_eval_episodes} "
-                f"episodes{absent}")
+        scored = (
+            "no normalized score (no reference returns)"
+            if score is None or math.isnan(score)
+            else f"normalized score {score:.1f}"
+        )
+        return (
+            f"final: return {summary['final_return']:.2f}, {scored} over {self.config.final_eval_episodes} "
+            f"episodes{absent}"
+        )
 
     def evaluate(self, episodes: int, seed: int) -> EpisodeStats:
         unpack_into(self.evaluation_actor, self.actor_vector)
@@ -261,6 +309,8 @@ class FederatedServer:
     def export_final_policy(self) -> Path:
         unpack_into(self.evaluation_actor, self.actor_vector)
         path = export_policy(self.recorder.run_dir, self.evaluation_actor)
-        self.task.plot_policies(self.recorder.run_dir / "trajectories.png",
-                                {f"learned: {self.config.algorithm}": as_policy(self.evaluation_actor)})
+        self.task.plot_policies(
+            self.recorder.run_dir / "trajectories.png",
+            {f"learned: {self.config.algorithm}": as_policy(self.evaluation_actor)},
+        )
         return path

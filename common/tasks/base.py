@@ -32,14 +32,30 @@ BatchPolicy = Callable[[np.ndarray, list[int]], np.ndarray]
 Policy = Callable[[np.ndarray], np.ndarray]
 REFERENCE_SEED = 10_000  # episodes that measure the reference returns
 # One colour per behaviour level in every figure of the project (clients' weights, trajectories, reports).
-LEVEL_COLOURS = {"expert": "tab:green", "medium": "tab:orange", "medium-replay": "tab:purple", "random": "tab:gray",
-                 "degraded": "tab:orange", "collides": "tab:red", "fixed-avoid": "tab:orange",
-                 "partial-avoid": "tab:purple"}
+LEVEL_COLOURS = {
+    "expert": "tab:green",
+    "medium": "tab:orange",
+    "medium-replay": "tab:purple",
+    "random": "tab:gray",
+    "degraded": "tab:orange",
+    "collides": "tab:red",
+    "fixed-avoid": "tab:orange",
+    "partial-avoid": "tab:purple",
+}
 # ... and one per algorithm (none shared with a level).
-ALGORITHM_COLOURS = {"fedora": "tab:blue", "fedora-paper": "navy", "fedora-ravg": "slateblue",
-                     "fedora-rc": "deepskyblue", "fed-a": "tab:brown", "fed-ac": "tab:pink",
-                     "fed-ac-prox": "tab:olive", "hdafl": "tab:cyan", "centralized": "black", "td3bc-rb": "dimgray",
-                     "individual": "gold"}
+ALGORITHM_COLOURS = {
+    "fedora": "tab:blue",
+    "fedora-paper": "navy",
+    "fedora-ravg": "slateblue",
+    "fedora-rc": "deepskyblue",
+    "fed-a": "tab:brown",
+    "fed-ac": "tab:pink",
+    "fed-ac-prox": "tab:olive",
+    "hdafl": "tab:cyan",
+    "centralized": "black",
+    "td3bc-rb": "dimgray",
+    "individual": "gold",
+}
 
 
 class TaskError(ValueError):
@@ -93,8 +109,10 @@ class Task:
     def check_levels(self, levels: Mapping[str, int] | list[str], field: str = "client_mix") -> None:
         unknown = sorted(set(levels) - set(self.levels))
         if unknown:
-            raise TaskError(f"config field '{field}' names unknown level(s) {', '.join(unknown)} for task "
-                            f"{self.name!r}; valid levels: {', '.join(self.levels)}")
+            raise TaskError(
+                f"config field '{field}' names unknown level(s) {', '.join(unknown)} for task "
+                f"{self.name!r}; valid levels: {', '.join(self.levels)}"
+            )
 
     def model_spec(self, hidden_sizes: tuple[int, ...]) -> ModelSpec:
         """Network shapes from the environment's spaces; the action space must be a symmetric box."""
@@ -117,16 +135,31 @@ class Task:
             raise TaskError(f"task {self.name!r}: its module {type(self).__module__} has no source file")
         module = Path(source)
         files = sorted(module.parent.glob("*.py")) if module.name == "__init__.py" else [module]
-        return {"task": self.name, "env_id": self.env_id, "code": files_sha256([Path(__file__), *files]),
-                "versions": simulator_versions()}
+        return {
+            "task": self.name,
+            "env_id": self.env_id,
+            "code": files_sha256([Path(__file__), *files]),
+            "versions": simulator_versions(),
+        }
 
     def partition_provenance(self, client_mix: Mapping[str, int], transitions_per_client: int, seed: int) -> dict:
         """The key of the partition :meth:`build_partition` writes for these arguments."""
-        return {**self.data_provenance(), "client_mix": dict(client_mix),
-                "transitions_per_client": int(transitions_per_client), "seed": int(seed)}
+        return {
+            **self.data_provenance(),
+            "client_mix": dict(client_mix),
+            "transitions_per_client": int(transitions_per_client),
+            "seed": int(seed),
+        }
 
-    def build_partition(self, client_mix: Mapping[str, int], transitions_per_client: int, directory: Path,
-                        seed: int, progress: Callable[[str], None], replace: bool = False) -> Path:
+    def build_partition(
+        self,
+        client_mix: Mapping[str, int],
+        transitions_per_client: int,
+        directory: Path,
+        seed: int,
+        progress: Callable[[str], None],
+        replace: bool = False,
+    ) -> Path:
         """Roll each client's behaviour policy for its own seeded transitions; write the partition atomically
         (``replace``: over an existing one) with its key."""
         self.check_levels(client_mix)
@@ -134,27 +167,44 @@ class Task:
         clients = []
         for index, level in enumerate(levels):
             progress(f"building dataset of client {index + 1}/{len(levels)} ({transitions_per_client} transitions)")
-            clients.append(collect_transitions(self, level, transitions_per_client,
-                                               stable_seed(seed, self.name, level, index)))
+            clients.append(
+                collect_transitions(self, level, transitions_per_client, stable_seed(seed, self.name, level, index))
+            )
         provenance = self.partition_provenance(client_mix, transitions_per_client, seed)
-        return write_partition(clients, levels, directory,
-                               {"task": self.name, "env_id": self.env_id, "seed": seed, "provenance": provenance},
-                               replace=replace)
+        return write_partition(
+            clients,
+            levels,
+            directory,
+            {"task": self.name, "env_id": self.env_id, "seed": seed, "provenance": provenance},
+            replace=replace,
+        )
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:
         """(random, expert) behaviour returns for the normalized score, measured once and cached in ``cache_dir``
         with their key: a cache measured with other behaviour code or simulator versions is measured again."""
         path = cache_dir / self.name / "reference_returns.json"
-        provenance = {**self.data_provenance(), "episodes": self.reference_episodes, "seed": REFERENCE_SEED,
-                      "levels": [self.random_level, self.expert_level]}
+        provenance = {
+            **self.data_provenance(),
+            "episodes": self.reference_episodes,
+            "seed": REFERENCE_SEED,
+            "levels": [self.random_level, self.expert_level],
+        }
         cached = json.loads(path.read_text()) if path.is_file() else None
         if cached is not None and describe_difference(cached.get("provenance"), provenance) is None:
             return float(cached["random"]), float(cached["expert"])
         random_return = evaluate_behaviour(self, self.random_level, self.reference_episodes, REFERENCE_SEED)
         expert_return = evaluate_behaviour(self, self.expert_level, self.reference_episodes, REFERENCE_SEED)
-        write_json(path, {"random": random_return.mean_return, "expert": expert_return.mean_return,
-                          "episodes": self.reference_episodes, "random_level": self.random_level,
-                          "expert_level": self.expert_level, "provenance": provenance})
+        write_json(
+            path,
+            {
+                "random": random_return.mean_return,
+                "expert": expert_return.mean_return,
+                "episodes": self.reference_episodes,
+                "random_level": self.random_level,
+                "expert_level": self.expert_level,
+                "provenance": provenance,
+            },
+        )
         return random_return.mean_return, expert_return.mean_return
 
     def plot_policies(self, path: Path, policies: Mapping[str, Policy]) -> bool:
@@ -219,8 +269,9 @@ def collect_transitions(task: Task, level: str, size: int, seed: int) -> Transit
     env = task.make_env()
     rng = np.random.default_rng(seed)
     policy = task.make_behaviour(level, rng)
-    columns: dict[str, list[Any]] = {k: [] for k in ("observations", "actions", "rewards", "next_observations",
-                                                      "terminals", "timeouts")}
+    columns: dict[str, list[Any]] = {
+        k: [] for k in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+    }
     episode = 0
     while len(columns["rewards"]) < size:
         observation, _ = env.reset(seed=seed + episode)
@@ -231,9 +282,14 @@ def collect_transitions(task: Task, level: str, size: int, seed: int) -> Transit
             action = np.asarray(policy(observation), dtype=np.float32)
             next_observation, reward, terminated, truncated, _ = env.step(action)
             cut = len(columns["rewards"]) + 1 == size
-            for key, value in (("observations", observation), ("actions", action), ("rewards", reward),
-                               ("next_observations", next_observation), ("terminals", float(terminated)),
-                               ("timeouts", float((truncated or cut) and not terminated))):
+            for key, value in (
+                ("observations", observation),
+                ("actions", action),
+                ("rewards", reward),
+                ("next_observations", next_observation),
+                ("terminals", float(terminated)),
+                ("timeouts", float((truncated or cut) and not terminated)),
+            ):
                 columns[key].append(value)
             observation, finished = next_observation, terminated or truncated
     env.close()

@@ -37,11 +37,28 @@ class OfflineTask(Task):
     references: tuple[float, ...] = ()
 
     @classmethod
-    def of(cls, obs_dim: int, action_low: tuple[float, ...], action_high: tuple[float, ...], eval_env: str = "",
-           eval_env_kwargs: Mapping[str, Any] | None = None, references: tuple[float, ...] = ()) -> OfflineTask:
-        return cls(OFFLINE, eval_env, (), expert_level="", random_level="", obs_dim=obs_dim, action_low=action_low,
-                   action_high=action_high, eval_env=eval_env, eval_env_kwargs=dict(eval_env_kwargs or {}),
-                   references=references)
+    def of(
+        cls,
+        obs_dim: int,
+        action_low: tuple[float, ...],
+        action_high: tuple[float, ...],
+        eval_env: str = "",
+        eval_env_kwargs: Mapping[str, Any] | None = None,
+        references: tuple[float, ...] = (),
+    ) -> OfflineTask:
+        return cls(
+            OFFLINE,
+            eval_env,
+            (),
+            expert_level="",
+            random_level="",
+            obs_dim=obs_dim,
+            action_low=action_low,
+            action_high=action_high,
+            eval_env=eval_env,
+            eval_env_kwargs=dict(eval_env_kwargs or {}),
+            references=references,
+        )
 
     @property
     def evaluates_online(self) -> bool:
@@ -52,11 +69,15 @@ class OfflineTask(Task):
 
     def model_spec(self, hidden_sizes: tuple[int, ...]) -> ModelSpec:
         if self.obs_dim < 1:
-            raise TaskError("task 'offline': config field 'observation_dim' is not set (and no client file was read "
-                            "to learn it from)")
+            raise TaskError(
+                "task 'offline': config field 'observation_dim' is not set (and no client file was read "
+                "to learn it from)"
+            )
         if not self.action_low:
-            raise TaskError("task 'offline': config fields 'action_low' / 'action_high' are not set (and no Minari "
-                            "dataset's action space was read to learn them from)")
+            raise TaskError(
+                "task 'offline': config fields 'action_low' / 'action_high' are not set (and no Minari "
+                "dataset's action space was read to learn them from)"
+            )
         return ModelSpec.bounded(self.obs_dim, self.action_low, self.action_high, tuple(hidden_sizes))
 
     def make_env(self) -> gym.Env:
@@ -66,25 +87,32 @@ class OfflineTask(Task):
         kwargs = dict(self.eval_env_kwargs)
         target: Any = self.eval_env
         if ":" in self.eval_env and "/" not in self.eval_env.split(":", 1)[1]:
-            target = gym.envs.registration.EnvSpec(id=f"offline-eval-{self.eval_env.rsplit(':', 1)[1]}",
-                                                   entry_point=self.eval_env)
+            target = gym.envs.registration.EnvSpec(
+                id=f"offline-eval-{self.eval_env.rsplit(':', 1)[1]}", entry_point=self.eval_env
+            )
         try:
             return gym.make(target, **kwargs)
         except Exception as error:  # gymnasium raises many kinds for an unknown id or a bad entry point
-            raise TaskError(f"config field 'eval_env' = {self.eval_env!r} (eval_env_kwargs {kwargs}): cannot make "
-                            f"the environment ({type(error).__name__}: {error})") from None
+            raise TaskError(
+                f"config field 'eval_env' = {self.eval_env!r} (eval_env_kwargs {kwargs}): cannot make "
+                f"the environment ({type(error).__name__}: {error})"
+            ) from None
 
     def check_eval_env(self) -> None:
         """The evaluation environment's spaces are the run's: one line naming what differs."""
         env = self.make_env()
-        obs_dim, action = int(np.prod(env.observation_space.shape)), env.action_space
+        obs_dim, action = int(np.prod(env.observation_space.shape or ())), env.action_space
         env.close()
         if obs_dim != self.obs_dim:
-            raise TaskError(f"config field 'eval_env' = {self.eval_env!r}: observations have {obs_dim} dimensions, "
-                            f"the run's have {self.obs_dim}")
-        if int(np.prod(action.shape)) != len(self.action_low):
-            raise TaskError(f"config field 'eval_env' = {self.eval_env!r}: actions have {int(np.prod(action.shape))} "
-                            f"dimensions, the run's bounds {len(self.action_low)}")
+            raise TaskError(
+                f"config field 'eval_env' = {self.eval_env!r}: observations have {obs_dim} dimensions, "
+                f"the run's have {self.obs_dim}"
+            )
+        if int(np.prod(action.shape or ())) != len(self.action_low):
+            raise TaskError(
+                f"config field 'eval_env' = {self.eval_env!r}: actions have {int(np.prod(action.shape or ()))} "
+                f"dimensions, the run's bounds {len(self.action_low)}"
+            )
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:
         """The config's (random, expert) returns; none given: NaN, and no normalized score."""

@@ -24,8 +24,9 @@ class PendulumBehaviour:
 
     def __init__(self, level: str, rng: np.random.Generator) -> None:
         if level not in PENDULUM_LEVELS:
-            raise ValueError(f"unknown Pendulum behaviour level {level!r}; "
-                             f"expected one of {', '.join(PENDULUM_LEVELS)}")
+            raise ValueError(
+                f"unknown Pendulum behaviour level {level!r}; expected one of {', '.join(PENDULUM_LEVELS)}"
+            )
         self.level, self.rng = level, rng
 
     def reset(self) -> None:

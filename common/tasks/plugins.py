@@ -25,12 +25,14 @@ def load_plugin(point: EntryPoint) -> Task:
     try:
         loaded = point.load()
     except Exception as error:  # any import error of the other package
-        raise TaskError(f"task plugin {point.name!r} ({point.value}): cannot be loaded "
-                        f"({type(error).__name__}: {error})") from None
+        raise TaskError(
+            f"task plugin {point.name!r} ({point.value}): cannot be loaded ({type(error).__name__}: {error})"
+        ) from None
     task = loaded() if callable(loaded) and not isinstance(loaded, Task) else loaded
     if not isinstance(task, Task):
-        raise TaskError(f"task plugin {point.name!r} ({point.value}) is a {type(task).__name__}, not a "
-                        "common.tasks.base.Task")
+        raise TaskError(
+            f"task plugin {point.name!r} ({point.value}) is a {type(task).__name__}, not a common.tasks.base.Task"
+        )
     if task.name != point.name:
         raise TaskError(f"task plugin {point.name!r} ({point.value}) names its task {task.name!r}; the two must agree")
     return task

@@ -1,12 +1,12 @@
 """The ``fedora`` console script: the project's one command-line front end, one module per command group.
 
-  fedora run [CONFIG] [--set key=value ...] [--processes]        the main job (run.py)
-  fedora experiment EXPERIMENT.yaml [--seeds 0,1] [--only CELL]  a grid of runs, then its report (experiment.py)
-  fedora report RUN_OR_EXPERIMENT_DIR ... [--out DIR]            tables and figures from finished runs (experiment.py)
-  fedora bench [--clients N] [--engine E] [--precision P] [--json]  local-update steps/s (measure.py)
-  fedora behaviours [TASK]                                       behaviour policies' own returns (measure.py)
-  fedora trajectories RUN_DIR ... [--out PNG]                    paths of several runs' final policies (measure.py)
-  fedora data train-behaviour|export-behaviour|build|inspect     MuJoCo behaviour policies and datasets (data.py)
+fedora run [CONFIG] [--set key=value ...] [--processes]        the main job (run.py)
+fedora experiment EXPERIMENT.yaml [--seeds 0,1] [--only CELL]  a grid of runs, then its report (experiment.py)
+fedora report RUN_OR_EXPERIMENT_DIR ... [--out DIR]            tables and figures from finished runs (experiment.py)
+fedora bench [--clients N] [--engine E] [--precision P] [--json]  local-update steps/s (measure.py)
+fedora behaviours [TASK]                                       behaviour policies' own returns (measure.py)
+fedora trajectories RUN_DIR ... [--out PNG]                    paths of several runs' final policies (measure.py)
+fedora data train-behaviour|export-behaviour|build|inspect     MuJoCo behaviour policies and datasets (data.py)
 """
 
 from __future__ import annotations

@@ -26,25 +26,41 @@ def add_data_commands(subparsers) -> None:
     """``fedora data train-behaviour|export-behaviour|build|inspect``; each carries ``args.handler``."""
     supported_envs = tuple(ENV_FAMILIES)
 
-    train = subparsers.add_parser("train-behaviour", help="train (or resume) a TQC behaviour policy online; "
-                                  "citylearn: train SAC and export its levels")
+    train = subparsers.add_parser(
+        "train-behaviour",
+        help="train (or resume) a TQC behaviour policy online; citylearn: train SAC and export its levels",
+    )
     train.add_argument("env_id", choices=(*supported_envs, "citylearn"), help="the MuJoCo environment, or citylearn")
     train.add_argument("--seed", type=int, default=0, help="training seed (also names the run directories)")
-    train.add_argument("--total-steps", type=positive_int, default=None,
-                       help="environment steps in all (default: 1000000; citylearn: 40500)")
-    train.add_argument("--run-dir", type=Path, default=None,
-                       help="committed state (default: behaviour-training/<env> in the checkout)")
-    train.add_argument("--local-dir", type=Path, default=None,
-                       help=f"the replay buffer (default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__tqc__<seed>)")
+    train.add_argument(
+        "--total-steps",
+        type=positive_int,
+        default=None,
+        help="environment steps in all (default: 1000000; citylearn: 40500)",
+    )
+    train.add_argument(
+        "--run-dir", type=Path, default=None, help="committed state (default: behaviour-training/<env> in the checkout)"
+    )
+    train.add_argument(
+        "--local-dir",
+        type=Path,
+        default=None,
+        help=f"the replay buffer (default: {mujoco_levels.BEHAVIOUR_RUNS_DIR}/<env>__tqc__<seed>)",
+    )
     train.add_argument("--eval-every", type=positive_int, default=10_000, help="steps between evaluations")
-    train.add_argument("--checkpoint-every", type=positive_int, default=10_000,
-                       help="steps between resumable checkpoints (learner state and replay buffer)")
+    train.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=10_000,
+        help="steps between resumable checkpoints (learner state and replay buffer)",
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--status", action="store_true", help="print the run's evaluations and exit")
     train.set_defaults(handler=handle_train_behaviour)
 
-    export = subparsers.add_parser("export-behaviour",
-                                   help="copy a run's expert/medium actors and medium-replay snapshots into behaviours/")
+    export = subparsers.add_parser(
+        "export-behaviour", help="copy a run's expert/medium actors and medium-replay snapshots into behaviours/"
+    )
     export.add_argument("env_id", choices=(*supported_envs, "citylearn"), help="the MuJoCo environment, or citylearn")
     export.add_argument("--seed", type=int, default=0, help="the training run's seed")
     export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
@@ -83,8 +99,10 @@ def handle_train_behaviour(args) -> int:
         if state is None:
             print(f"{run_dir}: no checkpoint yet (the first is at step {args.checkpoint_every})")
         else:
-            print(f"{run_dir}: checkpoint at step {state['checkpoint_step']}, "
-                  f"fine snapshots until step {state['fine_snapshots_until']}")
+            print(
+                f"{run_dir}: checkpoint at step {state['checkpoint_step']}, "
+                f"fine snapshots until step {state['fine_snapshots_until']}"
+            )
         for record in evaluations:
             print(f"  step {record['step']:>8}  return {record['return_mean']:9.1f} ± {record['return_std']:.1f}")
         return 0
@@ -119,8 +137,10 @@ def train_citylearn_behaviours(args) -> int:
         train_sac(config, run_dir, progress=not args.no_progress)
     for path in export_levels(run_dir):
         manifest = json.loads(path.read_text())
-        print(f"{path}: return {manifest['return_mean']:.1f} ± {manifest['return_std']:.1f} kWh saved a week, "
-              f"normalized {manifest['normalized']:.1f}")
+        print(
+            f"{path}: return {manifest['return_mean']:.1f} ± {manifest['return_std']:.1f} kWh saved a week, "
+            f"normalized {manifest['normalized']:.1f}"
+        )
     return 0
 
 
@@ -159,10 +179,16 @@ def _add_build_commands(subparsers) -> None:
     build.add_argument(
         "--datasets-dir", type=Path, default=None, help="default: $MINARI_DATASETS_PATH or ~/.minari/datasets"
     )
-    build.add_argument("--from", dest="sources", action="append", default=[], metavar="[LEVEL=]SOURCE",
-                       help="with --spec: read a level's data from a D4RL .hdf5 file or a Minari dataset id or "
-                       "directory instead of building it (repeatable; LEVEL= may be left out when the name says it, "
-                       "e.g. hopper-medium-replay-v2.hdf5)")
+    build.add_argument(
+        "--from",
+        dest="sources",
+        action="append",
+        default=[],
+        metavar="[LEVEL=]SOURCE",
+        help="with --spec: read a level's data from a D4RL .hdf5 file or a Minari dataset id or "
+        "directory instead of building it (repeatable; LEVEL= may be left out when the name says it, "
+        "e.g. hopper-medium-replay-v2.hdf5)",
+    )
     build.add_argument("--overwrite", action="store_true", help="replace level datasets that already exist")
     build.add_argument("--no-progress", action="store_true", help="no progress bars")
     build.set_defaults(handler=handle_build)
@@ -198,8 +224,9 @@ def handle_build(args) -> int:
         try:
             sizes = [int(s) for s in args.size.split(",")]
         except ValueError:
-            raise DatasetError(f"--size {args.size!r}: expected a number of transitions per client, or a "
-                               "comma-separated list of them") from None
+            raise DatasetError(
+                f"--size {args.size!r}: expected a number of transitions per client, or a comma-separated list of them"
+            ) from None
         out = mujoco_levels.build_partition(
             args.env_id,
             args.spec,
@@ -225,8 +252,10 @@ def level_sources(values: list[str]) -> dict[str, str]:
         if not separator or level not in LEVELS:
             level, source = level_from_name(value, LEVELS), value
             if level is None:
-                raise DatasetError(f"--from {value!r}: cannot tell its level from the name; write LEVEL=SOURCE "
-                                   f"(levels: {', '.join(LEVELS)})")
+                raise DatasetError(
+                    f"--from {value!r}: cannot tell its level from the name; write LEVEL=SOURCE "
+                    f"(levels: {', '.join(LEVELS)})"
+                )
         if level in sources:
             raise DatasetError(f"--from {value!r}: level '{level}' already has source {sources[level]!r}")
         sources[level] = source
@@ -236,4 +265,3 @@ def level_sources(values: list[str]) -> dict[str, str]:
 def handle_inspect(args) -> int:
     print(inspect_source(args.source, LEVELS))
     return 0
-

@@ -29,29 +29,65 @@ from fedora_server.console import RunConsole
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
     experiment = commands.add_parser(
-        "experiment", help="run a grid of configs x seeds (resumable), then write results.json and report.md")
-    experiment.add_argument("file", help="experiment YAML, or a packaged one by name (fig5-turtlebot, fig1-hopper, ...)")
-    experiment.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                            help="override a config field in every cell, e.g. --set rounds=5 (repeatable)")
-    experiment.add_argument("--seeds", type=seed_list, default=None, help="seeds to run, e.g. 0,1,2,3 (default: the file's)")
-    experiment.add_argument("--only", action="append", default=[], metavar="CELL",
-                            help="run only this cell, by its name as --list prints it (repeatable)")
+        "experiment", help="run a grid of configs x seeds (resumable), then write results.json and report.md"
+    )
+    experiment.add_argument(
+        "file", help="experiment YAML, or a packaged one by name (fig5-turtlebot, fig1-hopper, ...)"
+    )
+    experiment.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field in every cell, e.g. --set rounds=5 (repeatable)",
+    )
+    experiment.add_argument(
+        "--seeds", type=seed_list, default=None, help="seeds to run, e.g. 0,1,2,3 (default: the file's)"
+    )
+    experiment.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        metavar="CELL",
+        help="run only this cell, by its name as --list prints it (repeatable)",
+    )
     experiment.add_argument("--out", type=Path, default=None, help="output directory (default: runs/experiments/NAME)")
     experiment.add_argument("--list", action="store_true", help="print the planned runs and their state, run nothing")
-    experiment.add_argument("--processes", action="store_true",
-                            help="with engine flower: each run as separate SuperLink/SuperNode processes")
-    experiment.add_argument("--yes", action="store_true",
-                            help=f"run a grid of more than {CONFIRM_RUNS} runs (without it such a grid is refused)")
+    experiment.add_argument(
+        "--processes",
+        action="store_true",
+        help="with engine flower: each run as separate SuperLink/SuperNode processes",
+    )
+    experiment.add_argument(
+        "--yes",
+        action="store_true",
+        help=f"run a grid of more than {CONFIRM_RUNS} runs (without it such a grid is refused)",
+    )
     experiment.set_defaults(handler=experiment_command)
 
     report = commands.add_parser("report", help="results.json, report.md and figures from finished runs")
-    report.add_argument("paths", nargs="+", type=Path, metavar="DIR",
-                        help="run directories, or directories holding runs (an experiment's output)")
-    report.add_argument("--out", type=Path, default=None,
-                        help="where to write the report (default: the single DIR given, else ./report)")
+    report.add_argument(
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="DIR",
+        help="run directories, or directories holding runs (an experiment's output)",
+    )
+    report.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="where to write the report (default: the single DIR given, else ./report)",
+    )
     report.add_argument("--title", default=None, help="the report's title (default: the directory's name)")
-    report.add_argument("--readme", type=Path, default=None, metavar="README.md",
-                        help="afterwards rewrite that file's '<!-- fedora report: DIR -->' blocks from DIR/results.json")
+    report.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        metavar="README.md",
+        help="afterwards rewrite that file's '<!-- fedora report: DIR -->' blocks from DIR/results.json",
+    )
     report.set_defaults(handler=report_command)
 
 
@@ -60,12 +96,21 @@ def experiment_command(args: argparse.Namespace) -> int:
     out = (args.out or Path("runs") / "experiments" / experiment.name).resolve()
     count = planned_count(experiment, args.seeds, args.only)
     if count > CONFIRM_RUNS and not (args.yes or args.list):
-        raise ConfigError(f"{experiment.source}: the grid plans {count} runs, more than {CONFIRM_RUNS}; add --yes to "
-                          "run them all, or narrow it with --only or --seeds (--list shows them)")
+        raise ConfigError(
+            f"{experiment.source}: the grid plans {count} runs, more than {CONFIRM_RUNS}; add --yes to "
+            "run them all, or narrow it with --only or --seeds (--list shows them)"
+        )
     runs = plan_runs(experiment, out, args.overrides, args.seeds, args.only)
-    command = " ".join(["fedora experiment", str(args.file), *[f"--set {o}" for o in args.overrides],
-                        *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
-                        *[f"--only '{cell}'" for cell in args.only], *([f"--out {args.out}"] if args.out else [])])
+    command = " ".join(
+        [
+            "fedora experiment",
+            str(args.file),
+            *[f"--set {o}" for o in args.overrides],
+            *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
+            *[f"--only '{cell}'" for cell in args.only],
+            *([f"--out {args.out}"] if args.out else []),
+        ]
+    )
     if args.list:
         for run in runs:
             print(f"{run_state(run):>8}  {run.cell}, seed {run.seed}: {run.run_dir}")
@@ -78,8 +123,7 @@ def experiment_command(args: argparse.Namespace) -> int:
         try:
             config_file = claim_run_dir(run_dir, config)
             console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
-            status = execute_run(config, run_dir, config_file, partition, console, args.processes,
-                                 FEDERATION_TIMEOUT_S)
+            status = execute_run(config, run_dir, config_file, partition, console, args.processes, FEDERATION_TIMEOUT_S)
         except EXPECTED_ERRORS:
             if new:
                 remove_failed_start(run_dir)
@@ -88,14 +132,22 @@ def experiment_command(args: argparse.Namespace) -> int:
             raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
 
     def report() -> None:
-        write_report([out / "runs"], out, experiment.name, command, experiment.note,
-                     order=list(dict.fromkeys(run.cell for run in runs)))
+        write_report(
+            [out / "runs"],
+            out,
+            experiment.name,
+            command,
+            experiment.note,
+            order=list(dict.fromkeys(run.cell for run in runs)),
+        )
 
     counts = run_experiment(runs, execute, report)
     if not (out / "results.json").is_file():
         report()  # every run was already done
-    print(f"{experiment.name}: {counts['finished']} runs finished, {counts['failed']} failed, "
-          f"{counts['skipped']} already done; report: {out / 'report.md'}")
+    print(
+        f"{experiment.name}: {counts['finished']} runs finished, {counts['failed']} failed, "
+        f"{counts['skipped']} already done; report: {out / 'report.md'}"
+    )
     return 1 if counts["failed"] else 0
 
 
@@ -109,4 +161,3 @@ def report_command(args: argparse.Namespace) -> int:
         for directory in update_readme(args.readme, args.readme.resolve().parent):
             print(f"{args.readme}: table of {directory} rewritten")
     return 0
-

@@ -48,18 +48,37 @@ EXPECTED_ERRORS = (ConfigError, DatasetError, TaskError, DeviceError)
 
 def add_commands(commands: argparse._SubParsersAction) -> None:
     run = commands.add_parser("run", help="run an experiment (default: the embedded default federation)")
-    run.add_argument("config", nargs="?",
-                     help="experiment YAML, or a packaged config by name (pendulum, turtlebot, hopper-expert-medium); "
-                          "omitted = the embedded default")
-    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a config field, e.g. --set rounds=5 (repeatable)")
-    run.add_argument("--processes", action="store_true",
-                     help="run a SuperLink and one SuperNode per client as separate processes on loopback")
-    run.add_argument("--resume", metavar="RUN_DIR", type=Path,
-                     help="continue an interrupted federated run from its last checkpoint, with its own config")
+    run.add_argument(
+        "config",
+        nargs="?",
+        help="experiment YAML, or a packaged config by name (pendulum, turtlebot, hopper-expert-medium); "
+        "omitted = the embedded default",
+    )
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. --set rounds=5 (repeatable)",
+    )
+    run.add_argument(
+        "--processes",
+        action="store_true",
+        help="run a SuperLink and one SuperNode per client as separate processes on loopback",
+    )
+    run.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        type=Path,
+        help="continue an interrupted federated run from its last checkpoint, with its own config",
+    )
     run.add_argument("--timeout", type=float, default=FEDERATION_TIMEOUT_S, help="give up after this many seconds")
-    run.add_argument("--verbose", action="store_true",
-                     help="show Flower's and Ray's own logs too (always kept in RUN_DIR/logs/flower.log)")
+    run.add_argument(
+        "--verbose",
+        action="store_true",
+        help="show Flower's and Ray's own logs too (always kept in RUN_DIR/logs/flower.log)",
+    )
     run.set_defaults(handler=run_command)
 
 
@@ -84,9 +103,15 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         config_file = claim_run_dir(run_dir, server_view(config))  # task offline: no client path in it
         print(f"run directory: {run_dir}", flush=True)
-        status = execute_run(config, run_dir, config_file, partition,
-                             RunConsole(config.rounds, run_dir / "logs" / "flower.log", args.verbose), args.processes,
-                             args.timeout)
+        status = execute_run(
+            config,
+            run_dir,
+            config_file,
+            partition,
+            RunConsole(config.rounds, run_dir / "logs" / "flower.log", args.verbose),
+            args.processes,
+            args.timeout,
+        )
     except EXPECTED_ERRORS:
         if args.resume is None and remove_failed_start(run_dir):
             print(f"removed {run_dir}: the run did not start", flush=True)
@@ -105,15 +130,24 @@ def prepare_run(config: ExperimentConfig, processes: bool = False) -> Path:
         partition = ensure_partition(config, progress=dataset_progress())
     except OSError as error:
         field = "partition_dir" if config.partition_dir else "data_dir"
-        raise ConfigError(f"{error.filename or partition_dir(config)}: field '{field}' = {getattr(config, field)!r} "
-                          f"cannot hold the run's datasets ({error.strerror or error})") from None
+        raise ConfigError(
+            f"{error.filename or partition_dir(config)}: field '{field}' = {getattr(config, field)!r} "
+            f"cannot hold the run's datasets ({error.strerror or error})"
+        ) from None
     check_partition(config, partition)
     reference_returns(config)
     return partition
 
 
-def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, partition: Path, console: RunConsole,
-                processes: bool, timeout: float) -> int:
+def execute_run(
+    config: ExperimentConfig,
+    run_dir: Path,
+    config_file: Path,
+    partition: Path,
+    console: RunConsole,
+    processes: bool,
+    timeout: float,
+) -> int:
     """Run ``config`` into ``run_dir`` on its engine (a federated run resumes from a checkpoint there);
     0 once the run's summary is written."""
     try:
@@ -126,8 +160,10 @@ def execute_run(config: ExperimentConfig, run_dir: Path, config_file: Path, part
         else:
             status = run_federation(config, run_dir, config_file, partition, processes, timeout, console.line)
             if not (run_dir / "summary.json").is_file():
-                print(f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
-                      file=sys.stderr)
+                print(
+                    f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
+                    file=sys.stderr,
+                )
                 return status or 1
     finally:
         console.close()
@@ -138,10 +174,11 @@ def run_d3rlpy(config: ExperimentConfig, run_dir: Path, partition: Path, console
     try:  # an optional library, installed apart (it pins an older gymnasium)
         from fedora_tools.d3rlpy_baselines import run_d3rlpy_baseline
     except ModuleNotFoundError as error:
-        raise ConfigError(f"field 'algorithm' = {config.algorithm!r} needs d3rlpy ({error}): run `make d3rlpy`, or "
-                          "pip install --no-deps -r fedora_tools/d3rlpy-requirements.txt") from None
+        raise ConfigError(
+            f"field 'algorithm' = {config.algorithm!r} needs d3rlpy ({error}): run `make d3rlpy`, or "
+            "pip install --no-deps -r fedora_tools/d3rlpy-requirements.txt"
+        ) from None
     run_d3rlpy_baseline(config, run_dir, partition, progress=console.line)
-
 
 
 def resolved_data_dir(config: ExperimentConfig) -> ExperimentConfig:
@@ -155,8 +192,10 @@ def check_resume_matches(config: ExperimentConfig, config_file: Path, args: argp
     given = resolved_data_dir(load_config(args.config or config_file, args.overrides))
     differing = [key for key, value in to_dict(given).items() if to_dict(config)[key] != value]
     if differing:
-        raise ConfigError(f"{config_file}: --resume continues with the run's own config, which differs from the one "
-                          f"given in field(s) {', '.join(differing)}; drop CONFIG and --set, or start a new run")
+        raise ConfigError(
+            f"{config_file}: --resume continues with the run's own config, which differs from the one "
+            f"given in field(s) {', '.join(differing)}; drop CONFIG and --set, or start a new run"
+        )
 
 
 def print_summary(config: ExperimentConfig, run_dir: Path, summary: dict[str, Any] | None) -> int:
@@ -173,13 +212,14 @@ def print_summary(config: ExperimentConfig, run_dir: Path, summary: dict[str, An
         print(f"{summary['evaluation']}; exported policy: {run_dir / 'policy.npz'}\nrun directory: {run_dir}")
         return 0
     policy = "federated policy" if config.federated else "policy"
-    print(f"final {policy} over {summary['final_eval_episodes']} episodes: return "
-          f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
-          f"{summary['final_normalized_score']:.1f}")
+    print(
+        f"final {policy} over {summary['final_eval_episodes']} episodes: return "
+        f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
+        f"{summary['final_normalized_score']:.1f}"
+    )
     if run_task(config).reports_success:
         print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
     if summary.get("clients_never_used"):
         print(f"clients that never took part: {', '.join(summary['clients_never_used'])}")
     print(f"run directory: {run_dir}")
     return 0
-

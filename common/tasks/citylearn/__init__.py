@@ -45,8 +45,10 @@ def citylearn_version() -> str | None:
 def manifest_path(level: str, behaviours_dir: Path = BEHAVIOURS_DIR) -> Path:
     path = behaviours_dir / f"{level}.json"
     if not path.is_file():
-        raise DatasetError(f"{path}: no CityLearn behaviour manifest for level {level!r} "
-                           "(make them with `fedora data train-behaviour citylearn`)")
+        raise DatasetError(
+            f"{path}: no CityLearn behaviour manifest for level {level!r} "
+            "(make them with `fedora data train-behaviour citylearn`)"
+        )
     return path
 
 
@@ -65,21 +67,25 @@ def load_payload(level: str, behaviours_dir: Path = BEHAVIOURS_DIR) -> dict:
         actor_from_payload(payload)  # a payload that does not make an actor is refused here, in one line
         return payload
     except FileNotFoundError:
-        raise DatasetError(f"{path}: no CityLearn behaviour policy for level {level!r} "
-                           "(make them with `fedora data train-behaviour citylearn`)") from None
+        raise DatasetError(
+            f"{path}: no CityLearn behaviour policy for level {level!r} "
+            "(make them with `fedora data train-behaviour citylearn`)"
+        ) from None
     except Exception as error:  # a truncated or foreign file: one clear error
         raise DatasetError(f"{path}: not a readable behaviour actor ({type(error).__name__}: {error})") from None
 
 
-def sampling_policy(payload: dict, rng: np.random.Generator,
-                    path: Path | str = "payload") -> Callable[[np.ndarray], np.ndarray]:
+def sampling_policy(
+    payload: dict, rng: np.random.Generator, path: Path | str = "payload"
+) -> Callable[[np.ndarray], np.ndarray]:
     """obs batch -> actions sampled from the snapshot's tanh-Gaussian policy, noise drawn from ``rng``."""
     actor = ExploringActor(payload, Path(path))
     return lambda observations: np.stack([actor(o, rng.standard_normal(ACTION_DIM)) for o in observations])
 
 
-def level_policy(level: str, rng: np.random.Generator,
-                 behaviours_dir: Path = BEHAVIOURS_DIR) -> Callable[[np.ndarray], np.ndarray]:
+def level_policy(
+    level: str, rng: np.random.Generator, behaviours_dir: Path = BEHAVIOURS_DIR
+) -> Callable[[np.ndarray], np.ndarray]:
     """obs batch -> action batch of a level as it collects data (see the module docstring)."""
     if level == "random":
         return lambda observations: rng.uniform(-1.0, 1.0, (len(observations), ACTION_DIM)).astype(np.float32)
@@ -102,8 +108,12 @@ class CityLearnBehaviour:
         return np.asarray(self._act(np.asarray(observation, dtype=np.float32)[None])[0], dtype=np.float32)
 
 
-def week_returns(act: Callable[[np.ndarray], np.ndarray] | None, weeks: list[int] | range = range(WEEKS),
-                 seed: int = 0, envs: list[gym.Env] | None = None) -> np.ndarray:
+def week_returns(
+    act: Callable[[np.ndarray], np.ndarray] | None,
+    weeks: list[int] | range = range(WEEKS),
+    seed: int = 0,
+    envs: list[gym.Env] | None = None,
+) -> np.ndarray:
     """Each week's return under ``act`` (obs batch -> action batch; None: uniform random actions seeded with
     ``seed``), the weeks stepped side by side so an actor runs on batches; ``envs`` (one per week, reused
     across calls) saves building them."""
@@ -136,8 +146,11 @@ class CityLearnTask(Task):
         and the simulator versions, CityLearn's among them."""
         provenance = super().data_provenance()
         provenance["district_data"] = files_sha256(sorted(DATASET_DIR.iterdir()))
-        provenance["behaviours"] = {level: file_sha256(BEHAVIOURS_DIR / f"{level}.pt") for level in TRAINED_LEVELS
-                                    if (BEHAVIOURS_DIR / f"{level}.pt").is_file()}
+        provenance["behaviours"] = {
+            level: file_sha256(BEHAVIOURS_DIR / f"{level}.pt")
+            for level in TRAINED_LEVELS
+            if (BEHAVIOURS_DIR / f"{level}.pt").is_file()
+        }
         provenance["versions"] = {**provenance["versions"], "citylearn": citylearn_version()}
         return provenance
 
@@ -147,8 +160,10 @@ class CityLearnTask(Task):
         for level in (self.random_level, self.expert_level):
             manifest = load_manifest(level)
             if manifest.get("citylearn") != citylearn_version():
-                raise DatasetError(f"{manifest_path(level)}: measured with citylearn {manifest.get('citylearn')}, "
-                                   f"but this is {citylearn_version()}; install the pinned version")
+                raise DatasetError(
+                    f"{manifest_path(level)}: measured with citylearn {manifest.get('citylearn')}, "
+                    f"but this is {citylearn_version()}; install the pinned version"
+                )
             returns.append(float(manifest["return_mean"]))
         return returns[0], returns[1]
 

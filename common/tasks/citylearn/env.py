@@ -109,8 +109,9 @@ class CityLearnDistrictEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        self._week = (int(self.np_random.integers(WEEKS)) if not options or "week" not in options
-                      else int(options["week"]))
+        self._week = (
+            int(self.np_random.integers(WEEKS)) if not options or "week" not in options else int(options["week"])
+        )
         self._hour = 0
         self._idle = IDLE_IMPORTS(self._week, len(self._action_bound))
         return self._observe(start_citylearn_week(self._env, self._week)), {"week": self._week}

@@ -43,12 +43,21 @@ class MujocoTask(Task):
     def partition_provenance(self, client_mix: Mapping[str, int], transitions_per_client: int, seed: int) -> dict:
         return partition_provenance(self.env_id, dict(client_mix), transitions_per_client, seed)
 
-    def build_partition(self, client_mix: Mapping[str, int], transitions_per_client: int, directory: Path,
-                        seed: int, progress: Callable[[str], None], replace: bool = False) -> Path:
+    def build_partition(
+        self,
+        client_mix: Mapping[str, int],
+        transitions_per_client: int,
+        directory: Path,
+        seed: int,
+        progress: Callable[[str], None],
+        replace: bool = False,
+    ) -> Path:
         """Always replaces: the partition is written staged, and built only when missing or stale."""
         self.check_levels(client_mix)
-        progress(f"building the {self.env_id} partition {dict(client_mix)}, {transitions_per_client} transitions "
-                 "per client (whole episodes; level datasets in $MINARI_DATASETS_PATH)")
+        progress(
+            f"building the {self.env_id} partition {dict(client_mix)}, {transitions_per_client} transitions "
+            "per client (whole episodes; level datasets in $MINARI_DATASETS_PATH)"
+        )
         return build_partition(self.env_id, dict(client_mix), transitions_per_client, directory, seed=seed)
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:

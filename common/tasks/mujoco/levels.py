@@ -129,8 +129,16 @@ def level_action_noise(env_id: str, level: str, action_noise: float | None) -> f
     return TASK_ACTION_NOISE.get(env_id, {}).get(level, DEFAULT_ACTION_NOISE[level])
 
 
-def _collect(env_id: str, level: str, transitions: int, seed: int, num_envs: int, action_noise: float | None,
-             behaviours_dir: str | Path | None, progress: bool) -> list[Episode]:
+def _collect(
+    env_id: str,
+    level: str,
+    transitions: int,
+    seed: int,
+    num_envs: int,
+    action_noise: float | None,
+    behaviours_dir: str | Path | None,
+    progress: bool,
+) -> list[Episode]:
     action_noise = level_action_noise(env_id, level, action_noise)
 
     policy = load_behaviour_policy(env_id, level, behaviours_dir, seed=seed)
@@ -219,10 +227,13 @@ def replay_episodes(env_id: str, seed: int = 0, behaviours_dir: str | Path | Non
     path, manifest = medium_replay_manifest(env_id, behaviours_dir)
     schedule = snapshot_schedule(path.parent / "medium-replay", manifest["env_steps"])
     if [p.name for _, p in schedule] != list(manifest["snapshots"]):
-        raise DatasetError(f"{path}: field 'snapshots' lists {manifest['snapshots']}, but "
-                           f"{path.parent / 'medium-replay'} holds {[p.name for _, p in schedule]}")
-    arrays = rollout_snapshots(resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"],
-                               seed)
+        raise DatasetError(
+            f"{path}: field 'snapshots' lists {manifest['snapshots']}, but "
+            f"{path.parent / 'medium-replay'} holds {[p.name for _, p in schedule]}"
+        )
+    arrays = rollout_snapshots(
+        resolve_env_id(env_id), schedule, manifest["env_steps"], manifest["learning_starts"], seed
+    )
     rows = replay_to_transitions(arrays)
     dataset = validate(rows, str(path))
     episodes = []
@@ -258,7 +269,11 @@ def behaviour_fingerprint(env_id: str, level: str, behaviours_dir: str | Path | 
 
 
 def level_provenance(
-    env_id: str, level: str, seed: int = 0, num_envs: int = 16, action_noise: float | None = None,
+    env_id: str,
+    level: str,
+    seed: int = 0,
+    num_envs: int = 16,
+    action_noise: float | None = None,
     behaviours_dir: str | Path | None = None,
 ) -> dict:
     """The key of a level dataset: everything its episodes depend on (their number aside: a larger build's
@@ -277,8 +292,13 @@ def level_provenance(
 
 
 def partition_provenance(
-    env_id: str, spec: str | Mapping[str, int], sizes: int | Sequence[int], seed: int = 0, num_envs: int = 16,
-    action_noise: float | None = None, behaviours_dir: str | Path | None = None,
+    env_id: str,
+    spec: str | Mapping[str, int],
+    sizes: int | Sequence[int],
+    seed: int = 0,
+    num_envs: int = 16,
+    action_noise: float | None = None,
+    behaviours_dir: str | Path | None = None,
 ) -> dict:
     """The key of a partition: its levels' keys, the spec, the client sizes and the seed."""
     env_id, counts = resolve_env_id(env_id), parse_spec(spec)
@@ -287,8 +307,9 @@ def partition_provenance(
         "spec": counts,
         "sizes": _client_sizes(counts, sizes),
         "seed": int(seed),
-        "levels": {level: level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
-                   for level in counts},
+        "levels": {
+            level: level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir) for level in counts
+        },
     }
 
 
@@ -318,27 +339,41 @@ def build_dataset(
     wanted = level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
     if final.exists() and not overwrite:  # say so before minutes of collection, not after
         stale = stale_dataset(final, wanted)
-        raise DatasetError(f"{final}: dataset '{dataset_id}' already exists"
-                           f"{f' and is stale: {stale}' if stale else ''} (pass overwrite=True / --overwrite)")
+        raise DatasetError(
+            f"{final}: dataset '{dataset_id}' already exists"
+            f"{f' and is stale: {stale}' if stale else ''} (pass overwrite=True / --overwrite)"
+        )
     episodes = collect_episodes(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress)
     _write_built(env_id, level, dataset_id, episodes, wanted, root, overwrite, behaviours_dir)
     return dataset_id
 
 
-def _write_built(env_id: str, level: str, dataset_id: str, episodes: list[Episode], provenance: dict,
-                 root: str | Path | None, overwrite: bool, behaviours_dir: str | Path | None) -> None:
+def _write_built(
+    env_id: str,
+    level: str,
+    dataset_id: str,
+    episodes: list[Episode],
+    provenance: dict,
+    root: str | Path | None,
+    overwrite: bool,
+    behaviours_dir: str | Path | None,
+) -> None:
     try:
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
     noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
-    description = (f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, "
-                   f"{provenance['num_envs']} vector envs{noise}")
+    description = (
+        f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
+    )
     if level == "medium-replay":
-        description = (f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
-                       f"{medium_replay_manifest(env_id, behaviours_dir)[0]}")
-    write_minari_dataset(dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite,
-                         ref_scores, provenance)
+        description = (
+            f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
+            f"{medium_replay_manifest(env_id, behaviours_dir)[0]}"
+        )
+    write_minari_dataset(
+        dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite, ref_scores, provenance
+    )
 
 
 def first_episodes(dataset: TransitionDataset, transitions: int) -> TransitionDataset:
@@ -385,9 +420,11 @@ def _check_dims(dataset: TransitionDataset, env_id: str, source: str) -> None:
     obs_dim, action_dim = int(np.prod(env.observation_space.shape or ())), int(np.prod(env.action_space.shape or ()))
     env.close()
     if (dataset.obs_dim, dataset.action_dim) != (obs_dim, action_dim):
-        raise DatasetError(f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
-                           f"{obs_dim} and {action_dim}")
-    check_action_bounds(dataset, env.action_space.low, env.action_space.high, source)
+        raise DatasetError(
+            f"{source}: obs dim {dataset.obs_dim}, action dim {dataset.action_dim}, but {env_id} has "
+            f"{obs_dim} and {action_dim}"
+        )
+    check_action_bounds(dataset, *action_bounds(env.action_space), source)
 
 
 def _client_sizes(counts: Mapping[str, int], sizes: int | Sequence[int]) -> list[int]:
@@ -407,9 +444,17 @@ def source_provenance(source: str | Path) -> dict:
     return {"source": str(source), "sha256": files_sha256(files)}
 
 
-def _built_level(env_id: str, level: str, needed: int, wanted: dict, root_path: Path, num_envs: int,
-                 action_noise: float | None, behaviours_dir: str | Path | None,
-                 progress: bool) -> tuple[TransitionDataset, dict]:
+def _built_level(
+    env_id: str,
+    level: str,
+    needed: int,
+    wanted: dict,
+    root_path: Path,
+    num_envs: int,
+    action_noise: float | None,
+    behaviours_dir: str | Path | None,
+    progress: bool,
+) -> tuple[TransitionDataset, dict]:
     """The level's cached Minari dataset, (re)built when missing, too small or stale; cut to what a build of
     ``needed`` transitions holds."""
     dataset_id = dataset_id_for(env_id, level)
@@ -420,8 +465,9 @@ def _built_level(env_id: str, level: str, needed: int, wanted: dict, root_path: 
     if stale:
         print(f"{directory}: rebuilding, the cached dataset is stale: {stale}", file=sys.stderr)
     if dataset is None or (len(dataset) < needed and level != "medium-replay"):  # medium-replay: the whole replay
-        episodes = collect_episodes(env_id, level, needed, wanted["seed"], num_envs, action_noise, behaviours_dir,
-                                    progress)
+        episodes = collect_episodes(
+            env_id, level, needed, wanted["seed"], num_envs, action_noise, behaviours_dir, progress
+        )
         _write_built(env_id, level, dataset_id, episodes, wanted, root_path, present, behaviours_dir)
         dataset = episodes_to_dataset(episodes, dataset_id)  # what was just written, without re-reading it
     description = read_minari_metadata(directory / "data").get("description")
@@ -468,7 +514,8 @@ def build_partition(
         slack = counts[level] * 500  # whole episodes: each client may overshoot its size by up to half an episode
         needed = sum(s for lv, s in zip(levels, size_list) if lv == level) + slack
         datasets_by_level[level], described[level] = _built_level(
-            env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress)
+            env_id, level, needed, wanted, root_path, num_envs, action_noise, behaviours_dir, progress
+        )
     clients = partition_episodes(datasets_by_level, levels, size_list, seed)
     key = {"env_id": env_id, "spec": counts, "sizes": size_list, "seed": int(seed), "levels": level_keys}
     # (the key partition_provenance() computes for a partition without sources)

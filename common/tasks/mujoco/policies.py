@@ -61,8 +61,10 @@ def committed_file(env_id: str, level: str, suffix: str, behaviours_dir: str | P
     path = Path(behaviours_dir or BEHAVIOURS_DIR) / env_id / f"{level}{suffix}"
     if not path.is_file():
         what = "manifest" if suffix == ".json" else "policy"
-        raise DatasetError(f"{path}: no behaviour {what} for {env_id} {level} (train with `fedora data "
-                           f"train-behaviour {env_id}`, then `fedora data export-behaviour`)")
+        raise DatasetError(
+            f"{path}: no behaviour {what} for {env_id} {level} (train with `fedora data "
+            f"train-behaviour {env_id}`, then `fedora data export-behaviour`)"
+        )
     return path
 
 
@@ -120,8 +122,9 @@ def reference_returns(
     return returns[0], returns[1]
 
 
-def normalized_score(env_id: str, episode_return: Any, reference: str = "v5",
-                     behaviours_dir: str | Path | None = None) -> Any:
+def normalized_score(
+    env_id: str, episode_return: Any, reference: str = "v5", behaviours_dir: str | Path | None = None
+) -> Any:
     """:func:`common.tasks.base.normalized_score` against the committed (``v5``) or D4RL's references."""
     return base_normalized_score(episode_return, reference_returns(env_id, reference, behaviours_dir))
 

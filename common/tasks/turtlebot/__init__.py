@@ -28,5 +28,6 @@ class TurtleBotTask(Task):
         return True
 
 
-TURTLEBOT = TurtleBotTask("turtlebot", ENV_ID, BEHAVIOUR_LEVELS, expert_level="expert", random_level="collides",
-                          reports_success=True)
+TURTLEBOT = TurtleBotTask(
+    "turtlebot", ENV_ID, BEHAVIOUR_LEVELS, expert_level="expert", random_level="collides", reports_success=True
+)

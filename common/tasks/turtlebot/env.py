@@ -290,7 +290,10 @@ class Scene:
 
     @staticmethod
     def on_segment(
-        start: tuple[float, float, float], goal: tuple[float, float], along: float, lateral: float,
+        start: tuple[float, float, float],
+        goal: tuple[float, float],
+        along: float,
+        lateral: float,
         obstacle_radius: float = OBSTACLE_RADIUS,
     ) -> Scene:
         """Obstacle at fraction ``along`` of the start-goal segment, ``lateral`` m to its left (CCW)."""
@@ -299,9 +302,12 @@ class Scene:
         length = math.hypot(ux, uy)
         nx, ny = -uy / length, ux / length
         obstacle = (float(sx + along * ux + lateral * nx), float(sy + along * uy + lateral * ny))
-        return Scene(start=(float(start[0]), float(start[1]), float(start[2])), goal=(float(goal[0]), float(goal[1])),
-                     obstacle=obstacle,
-                     obstacle_radius=obstacle_radius)
+        return Scene(
+            start=(float(start[0]), float(start[1]), float(start[2])),
+            goal=(float(goal[0]), float(goal[1])),
+            obstacle=obstacle,
+            obstacle_radius=obstacle_radius,
+        )
 
 
 def sample_scene(rng: np.random.Generator, p_obstacle_in_way: float = P_OBSTACLE_IN_WAY) -> Scene:
@@ -428,8 +434,14 @@ class TurtleBotNavEnv(gymnasium.Env):
         success = reached_goal(self._pose(), self.scene.goal)
         out = self._out_of_bounds()
         collided = self._collided()
-        reward = navigation_reward(self._pose(), self.scene.goal, lidar, collided=collided, out_of_bounds=out,
-                                   lidar_weight=self.lidar_reward_weight)
+        reward = navigation_reward(
+            self._pose(),
+            self.scene.goal,
+            lidar,
+            collided=collided,
+            out_of_bounds=out,
+            lidar_weight=self.lidar_reward_weight,
+        )
         terminated = success or out or collided
         truncated = (not terminated) and self.steps >= self.max_steps
         # Flags follow the reward's branch order, so exactly one is set when an episode terminates.
@@ -442,5 +454,6 @@ class TurtleBotNavEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="common.tasks.turtlebot.env:TurtleBotNavEnv",
-                       max_episode_steps=MAX_EPISODE_STEPS)
+    gymnasium.register(
+        id=ENV_ID, entry_point="common.tasks.turtlebot.env:TurtleBotNavEnv", max_episode_steps=MAX_EPISODE_STEPS
+    )

@@ -58,25 +58,51 @@ def plot_trajectories(
     scene = _scene(scene)
     figure, axes = plt.subplots(figsize=(6, 6))
     x_min, x_max, y_min, y_max = scene.boundary
-    axes.add_patch(plt.Rectangle((x_min, y_min), x_max - x_min, y_max - y_min, fill=False, ls="--", color="grey",
-                                 label="boundary"))
+    axes.add_patch(
+        plt.Rectangle((x_min, y_min), x_max - x_min, y_max - y_min, fill=False, ls="--", color="grey", label="boundary")
+    )
     if scene.obstacle is not None:
         axes.add_patch(plt.Circle(scene.obstacle, scene.obstacle_radius, color="black", label="obstacle"))
-        axes.add_patch(plt.Circle(scene.obstacle, scene.obstacle_radius + ROBOT_RADIUS, fill=False, ls=":",
-                                  color="black", label="collision radius"))
-    axes.add_patch(plt.Rectangle((scene.goal[0] - GOAL_THRESHOLD, scene.goal[1] - GOAL_THRESHOLD), 2 * GOAL_THRESHOLD,
-                                 2 * GOAL_THRESHOLD, color="tab:green", alpha=0.4))
+        axes.add_patch(
+            plt.Circle(
+                scene.obstacle,
+                scene.obstacle_radius + ROBOT_RADIUS,
+                fill=False,
+                ls=":",
+                color="black",
+                label="collision radius",
+            )
+        )
+    axes.add_patch(
+        plt.Rectangle(
+            (scene.goal[0] - GOAL_THRESHOLD, scene.goal[1] - GOAL_THRESHOLD),
+            2 * GOAL_THRESHOLD,
+            2 * GOAL_THRESHOLD,
+            color="tab:green",
+            alpha=0.4,
+        )
+    )
     axes.plot(*scene.goal, marker="*", ms=14, color="tab:green", ls="none", label="goal")
     sx, sy, st = scene.start
-    axes.annotate("", xy=(sx + 0.2 * np.cos(st), sy + 0.2 * np.sin(st)), xytext=(sx, sy),
-                  arrowprops={"arrowstyle": "->", "color": "tab:blue"})
+    axes.annotate(
+        "",
+        xy=(sx + 0.2 * np.cos(st), sy + 0.2 * np.sin(st)),
+        xytext=(sx, sy),
+        arrowprops={"arrowstyle": "->", "color": "tab:blue"},
+    )
     axes.plot(sx, sy, marker="o", color="tab:blue", ls="none", label="start")
     for name, policy in policies.items():
         positions, info = rollout(scene, policy)
-        outcome = "goal" if info["is_success"] else "collision" if info["is_collision"] else \
-            "out of bounds" if info["out_of_bounds"] else "time-out"
-        (line,) = axes.plot(positions[:, 0], positions[:, 1], lw=1.8, label=f"{name} ({outcome})",
-                            **line_style(name))
+        outcome = (
+            "goal"
+            if info["is_success"]
+            else "collision"
+            if info["is_collision"]
+            else "out of bounds"
+            if info["out_of_bounds"]
+            else "time-out"
+        )
+        (line,) = axes.plot(positions[:, 0], positions[:, 1], lw=1.8, label=f"{name} ({outcome})", **line_style(name))
         axes.plot(*positions[-1], marker="x" if outcome != "goal" else "o", ms=8, color=line.get_color())
     axes.set_xlim(x_min - 0.1, x_max + 0.1)
     axes.set_ylim(y_min - 0.1, y_max + 0.1)
