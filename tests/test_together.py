@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -54,3 +57,35 @@ def test_runs_with_different_objectives_are_not_trained_together(tmp_path):
         run_batched_federations(
             [BatchedRun(fedora, tmp_path / "a", tmp_path), BatchedRun(fed_a, tmp_path / "b", tmp_path)]
         )
+
+
+EXPERIMENT = """
+name: together
+base: pendulum
+set: {rounds: 2, eval_every: 1, eval_episodes: 1, final_eval_episodes: 1, local_epochs: 1,
+      transitions_per_client: 300, hidden_sizes: [16, 16], batch_size: 64, client_mix: {expert: 1, degraded: 1}}
+grid: {algorithm: [fedora, fed-a], seed: [0, 1]}
+"""
+
+
+def test_an_experiment_trains_each_cells_seeds_together_with_the_numbers_of_one_after_another(tmp_path):
+    file = tmp_path / "together.yaml"
+    file.write_text(EXPERIMENT)
+    env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
+    outputs = {}
+    for mode, extra in (("sequential", []), ("together", ["--together", "4"])):
+        done = subprocess.run(
+            [sys.executable, "-m", "fedora_server.cli", "experiment", str(file), "--out", str(tmp_path / mode), *extra],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        outputs[mode] = done.stdout
+    # the seeds of each cell share one computation; different algorithms never do
+    assert outputs["together"].count("(together with 1 more)") == 4 and "together with" not in outputs["sequential"]
+    for run_dir in sorted((tmp_path / "sequential" / "runs").iterdir()):
+        assert_same_numbers(metrics(run_dir), metrics(tmp_path / "together" / "runs" / run_dir.name))
+    results = json.loads((tmp_path / "together" / "results.json").read_text())
+    assert [cell["seeds"] for cell in results["cells"]] == [[0, 1], [0, 1]]

@@ -44,6 +44,7 @@ from common.runs.config import (
     packaged_or_path,
     parse_overrides,
 )
+from common.runs.engine import together_key
 from common.runs.rundir import read_summary, recorded_differences
 
 EXPERIMENT_KEYS = ("name", "base", "set", "grid", "cells", "note")
@@ -257,14 +258,22 @@ def run_state(run: PlannedRun) -> str:
 
 
 RunFunction = Callable[[ExperimentConfig, Path, str], None]
+GroupFunction = Callable[[list[PlannedRun], list[str]], None]  # runs trained together, their labels
 
 
 def run_experiment(
-    runs: list[PlannedRun], execute: RunFunction, on_result: Callable[[], None], progress: Callable[[str], None] = print
+    runs: list[PlannedRun],
+    execute: RunFunction,
+    on_result: Callable[[], None],
+    progress: Callable[[str], None] = print,
+    together: int = 1,
+    execute_together: GroupFunction | None = None,
 ) -> dict[str, int]:
     """Run what is not done yet, in order; ``execute(config, run_dir, label)`` runs one (the CLI's own run
-    path; ``label`` prefixes its lines), ``on_result`` rewrites the report after each run. Returns the count of
-    runs by outcome."""
+    path; ``label`` prefixes its lines), ``on_result`` rewrites the report after each run or group. With
+    ``together`` > 1, up to that many federations on the batched engine that can share one computation
+    (:func:`~common.runs.engine.together_key`) run as one group through ``execute_together(runs, labels)``.
+    Returns the count of runs by outcome."""
     states = [run_state(run) for run in runs]  # every stale directory is refused before anything runs
     todo = [run for run, state in zip(runs, states) if state in ("new", "partial")]
     counts = {"skipped": len(runs) - len(todo), "finished": 0, "failed": 0}
@@ -272,20 +281,48 @@ def run_experiment(
         f"{len(runs)} runs in {len({run.cell for run in runs})} cells: {counts['skipped']} already done, "
         f"{len(todo)} to run"
     )
-    durations: list[float] = []
-    for index, run in enumerate(todo, start=1):
-        label = f"[{index}/{len(todo)}] {run.cell}, seed {run.seed}"
-        progress(f"{label}: {run.run_dir}")
+    groups = run_groups(todo, together if execute_together is not None else 1)
+    done, started_all = 0, time.monotonic()
+    for group in groups:
+        labels = [f"[{done + offset}/{len(todo)}] {run.cell}, seed {run.seed}" for offset, run in enumerate(group, 1)]
+        for label, run in zip(labels, group):
+            progress(f"{label}: {run.run_dir}")
         started = time.monotonic()
-        execute(run.config, run.run_dir, label)
-        durations.append(time.monotonic() - started)
-        outcome = run_state(run)
-        counts["finished" if outcome == "finished" else "failed"] += 1
+        if len(group) == 1:
+            execute(group[0].config, group[0].run_dir, labels[0])
+        else:
+            assert execute_together is not None  # run_groups makes groups only when it is given
+            execute_together(group, labels)
+        took = time.monotonic() - started
+        done += len(group)
         on_result()
-        remaining = len(todo) - index
-        eta = f"; about {_duration(remaining * sum(durations) / len(durations))} left" if remaining else ""
-        progress(f"{label}: {outcome} in {_duration(durations[-1])}{eta}")
+        left = len(todo) - done
+        eta = f"; about {_duration(left * (time.monotonic() - started_all) / done)} left" if left else ""
+        for label, run in zip(labels, group):
+            outcome = run_state(run)
+            counts["finished" if outcome == "finished" else "failed"] += 1
+            together_note = f" (together with {len(group) - 1} more)" if len(group) > 1 else ""
+            progress(f"{label}: {outcome} in {_duration(took)}{together_note}{eta}")
     return counts
+
+
+def run_groups(todo: list[PlannedRun], together: int) -> list[list[PlannedRun]]:
+    """The runs in plan order, as groups of up to ``together`` batched-engine federations that share a model
+    and an objective (one computation each); every other run is a group of its own."""
+    groups: list[list[PlannedRun]] = []
+    open_groups: dict[tuple[Any, ...], list[PlannedRun]] = {}
+    for run in todo:
+        config = run.config
+        if together < 2 or config.engine != "batched" or not config.federated:
+            groups.append([run])
+            continue
+        key = together_key(config)
+        group = open_groups.get(key)
+        if group is None or len(group) >= together:
+            group = open_groups[key] = []
+            groups.append(group)
+        group.append(run)
+    return groups
 
 
 def _duration(seconds: float) -> str:

@@ -25,8 +25,8 @@ from common.runs.config import (
     partition_dir,
     to_dict,
 )
+from common.runs.offline import run_task
 from common.runs.recorder import write_resolved_config
-from common.tasks import get_task
 
 RUN_RECORD = "run.json"
 # Fields that say where a run lives, not what it is: a moved run, or a data cache elsewhere, is the same run.
@@ -178,7 +178,7 @@ def available_memory() -> int:
 
 def check_fits_memory(config: ExperimentConfig, source: str = "config") -> None:
     """Client counts, dataset, batch and hidden sizes against the memory they imply, before anything is built."""
-    spec = get_task(config.task).model_spec(config.hidden_sizes)
+    spec = run_task(config).model_spec(config.hidden_sizes)
     check_memory(config, spec.obs_dim, spec.action_dim, available_memory(), source)
 
 

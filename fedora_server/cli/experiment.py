@@ -6,8 +6,10 @@ import argparse
 from pathlib import Path
 
 from common.runs.config import ConfigError, ExperimentConfig
+from common.runs.engine import BatchedRun, run_batched_federations
 from common.runs.experiment import (
     CONFIRM_RUNS,
+    PlannedRun,
     load_experiment,
     plan_runs,
     planned_count,
@@ -16,7 +18,7 @@ from common.runs.experiment import (
 )
 from common.runs.results import results_table, update_readme, write_report
 from common.runs.rundir import claim_run_dir, remove_failed_start
-from fedora_server.cli.arguments import seed_list
+from fedora_server.cli.arguments import positive_int, seed_list
 from fedora_server.cli.run import (
     EXPECTED_ERRORS,
     FEDERATION_TIMEOUT_S,
@@ -58,6 +60,14 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
         "--processes",
         action="store_true",
         help="with engine flower: each run as separate SuperLink/SuperNode processes",
+    )
+    experiment.add_argument(
+        "--together",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="train up to N runs of the batched engine that share a model and an objective (the seeds of a "
+        "cell, say) as one computation; each keeps its own run directory (default 1: one after another)",
     )
     experiment.add_argument(
         "--yes",
@@ -109,6 +119,7 @@ def experiment_command(args: argparse.Namespace) -> int:
             *([f"--seeds {','.join(map(str, args.seeds))}"] if args.seeds else []),
             *[f"--only '{cell}'" for cell in args.only],
             *([f"--out {args.out}"] if args.out else []),
+            *([f"--together {args.together}"] if args.together > 1 else []),
         ]
     )
     if args.list:
@@ -131,6 +142,28 @@ def experiment_command(args: argparse.Namespace) -> int:
         if status:
             raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
 
+    def execute_together(group: list[PlannedRun], labels: list[str]) -> None:
+        """The group's runs as one batched computation, each started (or resumed) in its own directory."""
+        members, consoles, made = [], [], []
+        try:
+            for run, label in zip(group, labels):
+                config = resolved_data_dir(run.config)
+                partition = prepare_run(config, args.processes)
+                if not run.run_dir.exists():
+                    made.append(run.run_dir)
+                claim_run_dir(run.run_dir, config)
+                console = RunConsole(config.rounds, run.run_dir / "logs" / "flower.log", prefix=f"{label} | ")
+                consoles.append(console)
+                members.append(BatchedRun(config, run.run_dir, partition, console.line))
+            run_batched_federations(members)
+        except EXPECTED_ERRORS:
+            for run_dir in made:
+                remove_failed_start(run_dir)
+            raise
+        finally:
+            for console in consoles:
+                console.close()
+
     def report() -> None:
         write_report(
             [out / "runs"],
@@ -141,7 +174,7 @@ def experiment_command(args: argparse.Namespace) -> int:
             order=list(dict.fromkeys(run.cell for run in runs)),
         )
 
-    counts = run_experiment(runs, execute, report)
+    counts = run_experiment(runs, execute, report, together=args.together, execute_together=execute_together)
     if not (out / "results.json").is_file():
         report()  # every run was already done
     print(
