@@ -75,7 +75,10 @@ def test_asymmetric_bounds_single_and_batched_learners_agree_and_act_within_them
 
 
 def three_clients(directory: Path) -> dict[str, str]:
-    """alice: .npz, bob: D4RL HDF5, carol: a Minari dataset directory."""
+    """alice: .npz, bob: D4RL HDF5, carol: a Minari dataset directory; in a folder of their own, apart from the
+    run's output directory, whose path the server's files do name."""
+    directory = directory / "owners"
+    directory.mkdir(exist_ok=True)
     return {
         "alice": str(data.write_npz(directory / "alice.npz", data.episodes(1, 3, 100))),
         "bob": str(data.write_d4rl(directory / "bob.hdf5", data.episodes(2, 3, 100))),
