@@ -31,10 +31,10 @@ bench: $(STAMP)
 	$(VENV)/bin/fedora bench $(ARGS)
 
 # The linter and the type checker run first: a finding fails before the suite has run for minutes.
-# The formatting is checked by `make lint`.
 # pytest exits 5 when it collects nothing: that is a failure here too.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy common
 	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status

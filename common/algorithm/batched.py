@@ -28,7 +28,7 @@ import torch
 
 from common.algorithm.adam import BETAS, EPSILON
 from common.algorithm.device import subnormals_flushed
-from common.algorithm.learner import LocalLearner, ModelSpec
+from common.algorithm.learner import LocalLearner, ModelSpec, row_split, transition_rows
 from common.algorithm.losses import LocalObjective, actor_loss, critic_loss, critic_target, decayed, policy_value
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
@@ -297,7 +297,7 @@ class BatchedLearner:
         for step, (active, update) in enumerate(zip(active_schedule, update_schedule)):
             indices = self.sample_indices(active)
             rows = self.rows[clients[:, None], indices]
-            s, a, r, s2, done = torch.split(rows, list(self.split), dim=2)
+            s, a, r, s2, done = torch.split(rows, self.split, dim=2)
             active_mask = active_masks[step]
             critic_loss = self.critic_step(s, a, r.squeeze(2), s2, done.squeeze(2), active, active_mask)
             critic_totals += torch.where(active_mask, critic_loss, 0.0)
@@ -462,25 +462,14 @@ def _rows(table: torch.Tensor | None, indices: torch.Tensor) -> torch.Tensor | N
     return table[torch.arange(table.shape[0], device=table.device)[:, None], indices]
 
 
-def _stack_rows(datasets: Sequence[TransitionDataset], device: torch.device) -> tuple[torch.Tensor, tuple[int, ...]]:
+def _stack_rows(datasets: Sequence[TransitionDataset], device: torch.device) -> tuple[torch.Tensor, list[int]]:
     """Every client's D_i as one zero-padded [C, N_max, width] tensor (padding rows are never sampled)."""
     largest = max(len(d) for d in datasets)
-    first = datasets[0]
-    width = 2 * first.obs_dim + first.action_dim + 2
-    rows = torch.zeros(len(datasets), largest, width, device=device)
+    split = row_split(datasets[0])
+    rows = torch.zeros(len(datasets), largest, sum(split), device=device)
     for client, dataset in enumerate(datasets):
-        table = np.concatenate(
-            [
-                dataset.observations,
-                dataset.actions,
-                dataset.rewards[:, None],
-                dataset.next_observations,
-                dataset.terminals[:, None],
-            ],
-            axis=1,
-        )
-        rows[client, : len(dataset)] = torch.as_tensor(table, dtype=torch.float32)
-    return rows, (first.obs_dim, first.action_dim, 1, first.obs_dim, 1)
+        rows[client, : len(dataset)] = torch.as_tensor(transition_rows(dataset), dtype=torch.float32)
+    return rows, split
 
 
 def _linear_keys(state: dict[str, torch.Tensor]) -> list[str]:

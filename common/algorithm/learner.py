@@ -101,6 +101,23 @@ def initial_vectors(spec: ModelSpec, seed: int) -> tuple[np.ndarray, np.ndarray]
     return pack(spec.actor()), pack(spec.critic())
 
 
+def transition_rows(dataset: TransitionDataset) -> np.ndarray:
+    """D_i as one [N, width] table, each row (s, a, r, s', done) side by side (:func:`row_split` cuts it)."""
+    columns = [
+        dataset.observations,
+        dataset.actions,
+        dataset.rewards[:, None],
+        dataset.next_observations,
+        dataset.terminals[:, None],
+    ]
+    return np.concatenate(columns, axis=1)
+
+
+def row_split(dataset: TransitionDataset) -> list[int]:
+    """The widths of s, a, r, s' and done in a row of :func:`transition_rows`."""
+    return [dataset.obs_dim, dataset.action_dim, 1, dataset.obs_dim, 1]
+
+
 class DeviceDataset:
     """D_i as one [N, width] tensor on the training device; sampling never leaves the device. Batches are
     uniform with replacement, or drawn with ``probabilities`` (one per transition) when given."""
@@ -109,20 +126,10 @@ class DeviceDataset:
         self, dataset: TransitionDataset, device: torch.device, probabilities: np.ndarray | None = None
     ) -> None:
         self.obs_dim, self.action_dim = dataset.obs_dim, dataset.action_dim
-        rows = np.concatenate(
-            [
-                dataset.observations,
-                dataset.actions,
-                dataset.rewards[:, None],
-                dataset.next_observations,
-                dataset.terminals[:, None],
-            ],
-            axis=1,
-        )
-        self.rows = torch.as_tensor(rows, dtype=torch.float32, device=device)
+        self.rows = torch.as_tensor(transition_rows(dataset), dtype=torch.float32, device=device)
         self.observations = self.rows[:, : self.obs_dim]
         self.size = int(self.rows.shape[0])
-        self.split = [self.obs_dim, self.action_dim, 1, self.obs_dim, 1]
+        self.split = row_split(dataset)
         self.mean_reward = float(np.mean(dataset.rewards, dtype=np.float64))
         if probabilities is not None and probabilities.shape != (self.size,):
             raise ValueError(f"probabilities: expected one per transition ({self.size}), got {probabilities.shape}")
