@@ -91,7 +91,12 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
                 flwr_run_command(app, {"config-file": str(config_file), "run-dir": str(run_dir)}),
                 flower_env(federation.flwr_home),
             )
-            wait_until(lambda: len(metrics(run_dir)) >= 1, DEADLINE_S, "round 1")
+            # Under load client-002 can miss round 1 (round_timeout_s): kill it once it has state on disk.
+            wait_until(
+                lambda: len(metrics(run_dir)) >= 1 and any(state_dir.glob("*/client-002.pt")),
+                DEADLINE_S,
+                "a round with client-002",
+            )
             group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
             killed_after = len(metrics(run_dir))
             wait_until(lambda: len(metrics(run_dir)) >= killed_after + 1, DEADLINE_S, "a round without client-002")

@@ -17,6 +17,7 @@ from common.algorithm.losses import (
     decayed,
     policy_value,
 )
+from common.algorithm.networks import ActionScale
 from common.runs.config import ExperimentConfig, objective, resolve
 
 FEDORA = objective(resolve(ExperimentConfig(algorithm="fedora")))
@@ -47,13 +48,14 @@ def test_critic_target_over_clients_is_each_clients_target(shape, optimistic, se
 
         return q
 
-    together = critic_target(goal, 1.0, r, s2, done, noise, policy(None), twins(None, 0.0), twins(None, 0.3))
+    bounds = ActionScale(1.0) if actions == 1 else ActionScale(1.0, (-1.0,) + (0.0,) * (actions - 1), (1.0,) * actions)
+    together = critic_target(goal, bounds, r, s2, done, noise, policy(None), twins(None, 0.0), twins(None, 0.3))
     for c in range(clients):
-        alone = critic_target(goal, 1.0, r[c], s2[c], done[c], noise[c], policy(c), twins(c, 0.0), twins(c, 0.3))
+        alone = critic_target(goal, bounds, r[c], s2[c], done[c], noise[c], policy(c), twins(c, 0.0), twins(c, 0.3))
         torch.testing.assert_close(together[c], alone)
     plain = critic_target(
         dataclasses.replace(goal, optimistic_critic=False),
-        1.0,
+        bounds,
         r,
         s2,
         done,

@@ -184,7 +184,7 @@ def bad_case(tmp_path: Path, case: str) -> tuple[dict[str, str], str]:
     """Three good clients with one file spoiled; returns the clients and what the error line must name."""
     clients = three_clients(tmp_path)
     eps = data.episodes(2, 3, 100)
-    bob = tmp_path / "bob.hdf5"
+    bob = Path(clients["bob"])
     flat = data.flat(eps)
     if case == "nan":
         spoiled = flat["rewards"].copy()
