@@ -84,6 +84,33 @@ def test_bf16_is_refused_where_it_would_silently_run_fp32():
     assert load_config(None, ["precision=bf16", "engine=batched"]).precision == "bf16"
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bf16_only_where_the_host_computes_it_natively(monkeypatch, native):
+    import common.runs.config as config_module
+
+    monkeypatch.setattr(config_module, "has_native_bf16", lambda device: native)
+    assert load_config(None, ["precision=auto", "engine=batched"]).precision == ("bf16" if native else "fp32")
+    assert load_config(None, ["precision=auto"]).precision == "fp32"  # the Flower engine's single learner
+    assert load_config(None, ["precision=auto", "engine=batched", "algorithm=centralized"]).precision == "fp32"
+
+
+def test_emulated_bf16_is_refused_in_one_line_unless_chosen(monkeypatch):
+    import torch
+
+    import common.runs.datasets as datasets
+
+    config = load_config(None, ["precision=bf16", "engine=batched", "task=pendulum"])
+    monkeypatch.setattr(datasets, "has_native_bf16", lambda device: False)
+    with pytest.raises(ConfigError, match="'precision' = 'bf16'.*no native bfloat16.*emulated_bf16: true") as error:
+        datasets.check_precision(config, torch.device("cpu"))
+    assert "\n" not in str(error.value)
+    datasets.check_precision(
+        load_config(None, ["precision=bf16", "engine=batched", "emulated_bf16=true"]), torch.device("cpu")
+    )
+    monkeypatch.setattr(datasets, "has_native_bf16", lambda device: True)
+    datasets.check_precision(config, torch.device("cpu"))
+
+
 def test_not_a_mapping(tmp_path):
     path = tmp_path / "list.yaml"
     path.write_text("- 1\n- 2\n")

@@ -26,6 +26,7 @@ from typing import Any
 import yaml
 
 from common.algorithm.batched import PRECISIONS
+from common.algorithm.device import has_native_bf16, training_device
 from common.algorithm.learner import LocalObjective, local_steps_per_round
 from common.algorithm.privacy import DP_MODES
 from common.algorithm.robust import ROBUST_AGGREGATIONS
@@ -133,7 +134,10 @@ class ExperimentConfig:
 
     # --- runtime ---
     engine: str = "flower"  # flower: a Flower federation (simulation or processes); batched: one process, no Flower
-    precision: str = "fp32"  # fp32 | bf16 (batched engine: matmuls under autocast; state and losses stay fp32)
+    # fp32 | bf16 | auto (batched engine: bf16 runs the matmuls under autocast, state and losses stay fp32;
+    # auto is bf16 where this host computes it natively, fp32 elsewhere, and config.yaml records which)
+    precision: str = "fp32"
+    emulated_bf16: bool = False  # run bf16 even where it is emulated (many times slower than fp32); recorded
     device: str = "cpu"  # cpu | cuda | auto
     torch_threads: int = 1  # per client process; 2 clients share this 2-core machine
     parallel_clients: int = 2  # simulation: clients trained at the same time
@@ -365,9 +369,19 @@ def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfi
         filled["client_mix"] = {"own": len(config.client_datasets)}  # one client per file, of the user's own data
     if config.clients_per_round == 0:
         filled["clients_per_round"] = sum(filled.get("client_mix", config.client_mix).values())
+    if config.precision == "auto":
+        filled["precision"] = auto_precision(dataclasses.replace(config, **filled))
     config = dataclasses.replace(config, **filled)
     _validate_ranges(config, source)
     return config
+
+
+def auto_precision(config: ExperimentConfig) -> str:
+    """``precision: auto`` on this host: bf16 where it computes bf16 natively (a CPU with AVX512-BF16 or AMX,
+    or CUDA) and the run trains on the batched engine's federated path, fp32 elsewhere."""
+    if config.engine != "batched" or config.algorithm in OFFLINE_ALGORITHMS:
+        return "fp32"
+    return "bf16" if has_native_bf16(training_device(config.device)) else "fp32"
 
 
 def _validate_ranges(config: ExperimentConfig, source: str) -> None:
@@ -385,7 +399,7 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     )
     require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
     require(config.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}")
-    require(config.precision in PRECISIONS, "precision", f"one of {', '.join(PRECISIONS)}")
+    require(config.precision in PRECISIONS, "precision", f"one of auto, {', '.join(PRECISIONS)}")
     require(
         config.precision == "fp32" or config.engine == "batched",
         "precision",

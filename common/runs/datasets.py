@@ -5,7 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from common.algorithm.device import training_device
+import torch
+
+from common.algorithm.device import has_native_bf16, processor_name, training_device
 from common.data.partitions import (
     client_dataset_path,
     is_partition,
@@ -22,8 +24,19 @@ def check_runnable(config: ExperimentConfig) -> None:
     """What can be checked before a run directory exists: the task and its levels, the device here, and (task
     offline) every client's file."""
     run_task(config).check_levels(config.client_mix)
-    training_device(config.device)
+    check_precision(config, training_device(config.device))
     check_client_datasets(config)
+
+
+def check_precision(config: ExperimentConfig, device: torch.device) -> None:
+    """bf16 runs only where the device computes it natively, unless the config says ``emulated_bf16: true``
+    (oneDNN emulates it elsewhere: more than 6x slower than fp32 on an AVX2-only CPU)."""
+    if config.precision == "bf16" and not config.emulated_bf16 and not has_native_bf16(device):
+        raise ConfigError(
+            f"config field 'precision' = 'bf16', but {processor_name(device)} has no native bfloat16 (no "
+            "AVX512-BF16 or AMX): it would run emulated, many times slower than fp32; use precision auto or "
+            "fp32, or set emulated_bf16: true to run it anyway"
+        )
 
 
 def check_partition(config: ExperimentConfig, partition: Path) -> None:

@@ -236,6 +236,8 @@ class RunRecorder:
             "task": self.config.task,
             "algorithm": self.config.algorithm,
             "seed": self.config.seed,
+            "precision": self.config.precision,
+            **({"emulated_bf16": True} if self.config.emulated_bf16 else {}),
             "rounds": final_round,
             "wall_time_s": time.monotonic() - self.started,
             "run_dir": str(self.run_dir),
