@@ -14,7 +14,6 @@ from common.algorithm.device import subnormals_flushed
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
-from fedora_server.cli import main as fedora_main
 
 SPEC = ModelSpec(obs_dim=5, action_dim=2, max_action=1.0, hidden_sizes=(32, 32))
 SIZES = (300, 520, 260)  # different |D_i|: different K, and a different policy-delay phase after round 1
@@ -105,6 +104,8 @@ def test_subnormals_compute_as_zero_while_training_and_as_ieee_after():
 
 
 def test_bench_json_is_the_last_line_and_names_the_machine(capsys):
+    from fedora_server.cli import main as fedora_main  # here: the GPU check runs this module without Flower
+
     assert (
         fedora_main(
             [
