@@ -32,6 +32,7 @@ from flwr.common import ConfigRecord, Context
 from flwr.common.logger import log
 
 from common.algorithm.report import CLIENT_NAME_RULE, is_usable_name, shown
+from common.data.normalization import ObservationMoments
 from common.data.partitions import client_dataset_path, client_name
 from common.files import write_with
 from fedora_client import LOADING_STARTED
@@ -81,8 +82,16 @@ class FedoraClient(NumPyClient):
             raise ValueError(f"node config: client-name {shown(self.name)} is not usable (expected {CLIENT_NAME_RULE})")
 
     def get_properties(self, config: dict) -> dict:
-        """The server orders clients by name when it samples them."""
-        return {"client-name": self.name}
+        """The server orders clients by name when it samples them; before the first round of a run with
+        state_normalization federated it also asks the count, sum and sum of squares of this client's
+        observations per dimension (never a row of them)."""
+        properties: dict = {"client-name": self.name}
+        if config.get("observation-moments"):
+            # imported here: only this one message of a run reads the dataset in the ClientApp's process
+            from common.data.formats import load_source
+
+            properties["observation-moments"] = ObservationMoments.of(load_source(str(self.dataset_path()))).to_npy()
+        return properties
 
     def fit(self, parameters: list[np.ndarray], config: dict) -> tuple[list[np.ndarray], int, dict]:
         timings = process_start_up_once()

@@ -10,6 +10,7 @@ from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner, ModelSpec
 from common.algorithm.report import ClientReport
 from common.data.formats import load_source
+from common.data.normalization import MomentsError, StateNormalization
 from common.data.transitions import TransitionDataset, check_matches_model
 from common.runs.attacks import attacked_update
 from common.runs.config import from_json, local_steps, objective
@@ -37,6 +38,8 @@ def run_fit(task: FitTask) -> FitResult:
     experiment = from_json(str(task.config["experiment"]))
     dataset = load_source(task.dataset_path)  # .npz, D4RL HDF5 or a Minari dataset directory
     check_matches_model(dataset, int(task.config["obs-dim"]), int(task.config["action-dim"]), task.dataset_path)
+    if experiment.state_normalization == "federated":
+        dataset = normalized(dataset, task.config, task.name)
     clock.mark("dataset")
     torch.set_num_threads(task.torch_threads)
     spec = model_spec(task.config, dataset, tuple(experiment.hidden_sizes))
@@ -73,6 +76,17 @@ def run_fit(task: FitTask) -> FitResult:
     clock.mark("state serialized")
     report = ClientReport(task.name, len(dataset), update, *expected)
     return FitResult(report.to_wire(), state, clock.steps)
+
+
+def normalized(dataset: TransitionDataset, config: dict, name: str) -> TransitionDataset:
+    """The dataset in the server's normalized states: (s - mean) / std on observations and next observations."""
+    try:
+        normalization = StateNormalization.from_wire(
+            config.get("observation-mean"), config.get("observation-std"), dataset.obs_dim
+        )
+    except MomentsError as error:
+        raise ValueError(f"{name}: the server's fit config: {error}") from None
+    return normalization.dataset(dataset)
 
 
 def model_spec(config: dict, dataset: TransitionDataset, hidden_sizes: tuple[int, ...]) -> ModelSpec:

@@ -53,10 +53,17 @@ class FedoraStrategy(Strategy):
         if server.spec.action_low is not None and server.spec.action_high is not None:  # per-dimension bounds
             self.fit_config["action-low"] = ",".join(repr(v) for v in server.spec.action_low)
             self.fit_config["action-high"] = ",".join(repr(v) for v in server.spec.action_high)
+        if server.normalization is not None:  # a resumed run keeps the numbers its checkpoint holds
+            self.send_normalization()
         self.round_started = time.monotonic()
         self.sampled: list[str] = []  # node ids asked to fit this round
         self.client_names = ClientNames()
         self.connected: set[str] = set()  # node ids available when this round was configured
+
+    def send_normalization(self) -> None:
+        """Every round's fit config carries the run's observation mean and std."""
+        assert self.server.normalization is not None
+        self.fit_config["observation-mean"], self.fit_config["observation-std"] = self.server.normalization.to_wire()
 
     def absolute_round(self, server_round: int) -> int:
         return self.start_round + server_round
@@ -84,6 +91,8 @@ class FedoraStrategy(Strategy):
                 self.config.clients_per_round,
             )
         self.connected = set(client_manager.all())
+        if self.server.wants_observation_moments:
+            self.collect_observation_moments(client_manager, self.absolute_round(server_round))
         clients = self.sample(client_manager, wanted, self.absolute_round(server_round))
         fit_ins = FitIns(parameters, {**self.fit_config, "server-round": self.absolute_round(server_round)})
         self.sampled = [client.cid for client in clients]
@@ -100,21 +109,45 @@ class FedoraStrategy(Strategy):
         return [by_key[key] for key in sample_clients(list(by_key), wanted, self.config.seed, round_number)]
 
     def learn_names(self, proxies: list[ClientProxy], round_number: int) -> None:
-        """Ask new nodes their client name."""
+        """Ask new nodes their client name; a node that cannot answer is ordered by its id instead."""
+        for proxy, properties in self.ask_properties(proxies, {}, round_number):
+            name = properties.get("client-name") if isinstance(properties, dict) else None
+            if isinstance(name, str) and name:
+                self.client_names.record(proxy.cid, name, self.connected)
 
-        def ask(proxy: ClientProxy) -> tuple[ClientProxy, object]:
+    def collect_observation_moments(self, client_manager: ClientManager, round_number: int) -> None:
+        """state_normalization federated, before the first round: every connected client's observation count,
+        sum and sum of squares (no row of its data), pooled by the server into the mean and std sent from now."""
+        replies: dict[str, object] = {}
+        proxies = list(client_manager.all().values())
+        for proxy, properties in self.ask_properties(proxies, {"observation-moments": True}, round_number):
+            if isinstance(properties, Exception):
+                reason = one_line(str(properties))
+                log(WARNING, "node %s sent no observation moments (left out): %s", proxy.cid, reason)
+                continue
+            name = properties.get("client-name")
+            if isinstance(name, str) and name:
+                self.client_names.record(proxy.cid, name, self.connected)
+            replies[self.client_names.name_of(proxy.cid)] = properties.get("observation-moments")
+        self.server.pool_observation_moments(replies)
+        self.send_normalization()
+
+    def ask_properties(
+        self, proxies: list[ClientProxy], ask: dict[str, Scalar], round_number: int
+    ) -> list[tuple[ClientProxy, dict[str, Scalar] | Exception]]:
+        """Every proxy's get_properties reply (or what it raised), asked at once."""
+
+        def one(proxy: ClientProxy) -> tuple[ClientProxy, dict[str, Scalar] | Exception]:
             try:
                 reply = proxy.get_properties(
-                    GetPropertiesIns({}), timeout=self.config.round_timeout_s, group_id=round_number
+                    GetPropertiesIns(dict(ask)), timeout=self.config.round_timeout_s, group_id=round_number
                 )
-            except Exception as error:  # a node that cannot answer is ordered by its id instead
+            except Exception as error:
                 return proxy, error
-            return proxy, reply.properties.get("client-name")
+            return proxy, dict(reply.properties)
 
         with ThreadPoolExecutor(max_workers=max(1, len(proxies))) as pool:
-            for proxy, name in pool.map(ask, proxies):
-                if isinstance(name, str) and name:
-                    self.client_names.record(proxy.cid, name, self.connected)
+            return list(pool.map(one, proxies))
 
     def aggregate_fit(
         self, server_round: int, results: list[tuple[ClientProxy, FitRes]], failures: list

@@ -30,6 +30,7 @@ from common.algorithm.device import has_native_bf16, training_device
 from common.algorithm.learner import LocalObjective, local_steps_per_round
 from common.algorithm.privacy import DP_MODES
 from common.algorithm.robust import ROBUST_AGGREGATIONS
+from common.data.normalization import STATE_NORMALIZATIONS
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 MAX_HIDDEN_PARAMETERS = 50_000_000  # 200 MB a copy; a client holds about ten copies (targets, Adam, pi_fed, ...)
@@ -83,6 +84,9 @@ class ExperimentConfig:
     noise_clip: float = 0.5  # clip of that noise, times the action bound
     policy_delay: int = 2  # actor and targets update every policy_delay critic steps
     td3bc_alpha: float = 2.5  # lambda = alpha / mean|Q|
+    # none | federated: train and act on (s - mean) / std pooled from every client's per-dimension count, sum
+    # and sum of squares (common/data/normalization.py); none as the authors' FEDORA code
+    state_normalization: str = "none"
 
     # --- FEDORA (Rengarajan et al. 2024) and ablation switches; None = as the algorithm defines ---
     actor_temperature: float = 0.1  # beta in w_i ∝ |D_i| exp(beta J_i) for the actor
@@ -399,6 +403,16 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     )
     require(config.device in ("cpu", "cuda", "auto"), "device", "cpu, cuda or auto")
     require(config.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}")
+    require(
+        config.state_normalization in STATE_NORMALIZATIONS,
+        "state_normalization",
+        f"one of {', '.join(STATE_NORMALIZATIONS)}",
+    )
+    require(
+        config.state_normalization == "none" or config.federated,
+        "state_normalization",
+        f"none for algorithm {config.algorithm} (federated is the federation's: its clients pool their moments)",
+    )
     require(config.precision in PRECISIONS, "precision", f"one of auto, {', '.join(PRECISIONS)}")
     require(
         config.precision == "fp32" or config.engine == "batched",

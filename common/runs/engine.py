@@ -23,6 +23,7 @@ import torch
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.device import BF16_EMULATED, has_native_bf16, retain_freed_memory, training_device
 from common.algorithm.report import ClientReport, LocalUpdate
+from common.data.normalization import ObservationMoments
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
 from common.files import write_with
@@ -82,6 +83,13 @@ class _Federation:
             self.datasets = {
                 name: load_npz(client_dataset_path(run.partition, index)) for index, name in enumerate(self.names)
             }
+        if self.server.wants_observation_moments:  # what each client would report: the same check and pooling
+            self.server.pool_observation_moments(
+                {name: ObservationMoments.of(dataset).to_npy() for name, dataset in self.datasets.items()}
+            )
+        if self.server.normalization is not None:
+            normalization = self.server.normalization
+            self.datasets = {name: normalization.dataset(dataset) for name, dataset in self.datasets.items()}
         self.state_dir = run.run_dir / "client-state" / self.server.run_key
         self.failed = False
 

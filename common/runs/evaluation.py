@@ -5,24 +5,34 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from common.data.normalization import StateNormalization
 from common.tasks.base import EpisodeStats, Policy, Task, rollout
 
 
-def evaluate_actor(task: Task, actor: torch.nn.Module, episodes: int, seed: int) -> EpisodeStats:
+def evaluate_actor(
+    task: Task, actor: torch.nn.Module, episodes: int, seed: int, normalization: StateNormalization | None = None
+) -> EpisodeStats:
+    """The actor's episodes from the environment's raw observations (normalized first when the run trains on
+    normalized states)."""
     device = next(actor.parameters()).device
 
     @torch.no_grad()
     def act(observations: np.ndarray, _: list[int]) -> np.ndarray:
-        return actor(torch.as_tensor(observations, device=device)).cpu().numpy()
+        return actor(torch.as_tensor(_inputs(observations, normalization), device=device)).cpu().numpy()
 
     return rollout(task, act, episodes, seed)
 
 
-def as_policy(actor: torch.nn.Module) -> Policy:
-    """One observation -> one action, for figures."""
+def as_policy(actor: torch.nn.Module, normalization: StateNormalization | None = None) -> Policy:
+    """One raw observation -> one action, for figures."""
 
     @torch.no_grad()
     def act(observation: np.ndarray) -> np.ndarray:
-        return actor(torch.as_tensor(observation, dtype=torch.float32)[None])[0].numpy()
+        inputs = torch.as_tensor(_inputs(observation, normalization), dtype=torch.float32)
+        return actor(inputs[None])[0].numpy()
 
     return act
+
+
+def _inputs(observations: np.ndarray, normalization: StateNormalization | None) -> np.ndarray:
+    return observations if normalization is None else normalization.apply(observations)

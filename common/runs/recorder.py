@@ -21,6 +21,7 @@ from torch.utils.tensorboard import SummaryWriter
 from common.algorithm.aggregation import weight_entropy
 from common.algorithm.networks import Actor
 from common.algorithm.report import METRIC_FIELDS, ClientReport
+from common.data.normalization import StateNormalization
 from common.files import atomic_open, write_json, write_with
 from common.runs.config import ConfigError, ExperimentConfig, to_yaml
 from common.tasks.base import (
@@ -361,25 +362,37 @@ def _parse(value: str) -> Any:
 
 
 def save_checkpoint(
-    run_dir: Path, server_round: int, actor_vector: np.ndarray, critic_vector: np.ndarray, fingerprints: tuple[str, str]
+    run_dir: Path,
+    server_round: int,
+    actor_vector: np.ndarray,
+    critic_vector: np.ndarray,
+    fingerprints: tuple[str, str],
+    normalization: StateNormalization | None = None,
 ) -> Path:
-    """The federated actor and critic after ``server_round``; overwritten atomically each round."""
+    """The federated actor and critic after ``server_round`` (and the run's state normalization, so a resumed
+    run uses the same numbers without asking the clients again); overwritten atomically each round."""
     path = run_dir / "checkpoints" / "latest.pt"
-    payload = {
+    payload: dict[str, Any] = {
         "round": server_round,
         "actor": torch.from_numpy(actor_vector.copy()),
         "critic": torch.from_numpy(critic_vector.copy()),
         "actor_fingerprint": fingerprints[0],
         "critic_fingerprint": fingerprints[1],
     }
+    if normalization is not None:
+        payload["observation_mean"] = torch.from_numpy(normalization.mean.copy())
+        payload["observation_std"] = torch.from_numpy(normalization.std.copy())
     write_with(path, lambda stream: torch.save(payload, stream))
     return path
 
 
-def export_policy(run_dir: Path, actor: Actor) -> Path:
-    """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see docs/usage.md)."""
+def export_policy(run_dir: Path, actor: Actor, normalization: StateNormalization | None = None) -> Path:
+    """``policy.npz``: plain weight matrices, so numpy alone can run the policy (see docs/usage.md); with the
+    run's state normalization, ``observation_mean`` and ``observation_std``, so it takes raw observations."""
     linear_layers = [m for m in actor.net if isinstance(m, torch.nn.Linear)]
     arrays: dict[str, Any] = {"max_action": np.array(actor.max_action, dtype=np.float32)}
+    if normalization is not None:
+        arrays["observation_mean"], arrays["observation_std"] = normalization.mean, normalization.std
     if not actor.bounds.symmetric:  # per-dimension bounds: a = center + half_range * tanh(x)
         arrays["action_low"] = actor.bounds.low.cpu().numpy().copy()
         arrays["action_high"] = actor.bounds.high.cpu().numpy().copy()
@@ -392,9 +405,15 @@ def export_policy(run_dir: Path, actor: Actor) -> Path:
 
 
 def numpy_policy(path: Path) -> Callable[[np.ndarray], np.ndarray]:
-    """The loader docs/usage.md shows: ReLU MLP + tanh scaled to the bounds (``action_low``/``action_high`` when
-    the file has them, else +-``max_action``), numpy only."""
+    """The loader docs/usage.md shows: (s - ``observation_mean``) / ``observation_std`` when the file has them,
+    then a ReLU MLP + tanh scaled to the bounds (``action_low``/``action_high`` when the file has them, else
+    +-``max_action``), numpy only."""
     weights = np.load(path)
+    normalization = (
+        StateNormalization(weights["observation_mean"], weights["observation_std"])
+        if "observation_mean" in weights.files
+        else None
+    )
     layers = sum(1 for key in weights.files if key.startswith("W"))
     if "action_low" in weights.files:
         low, high = weights["action_low"], weights["action_high"]
@@ -403,7 +422,7 @@ def numpy_policy(path: Path) -> Callable[[np.ndarray], np.ndarray]:
         center, half_range = np.float32(0), weights["max_action"]
 
     def act(observation: np.ndarray) -> np.ndarray:
-        x = np.asarray(observation, dtype=np.float32)
+        x = np.asarray(observation, dtype=np.float32) if normalization is None else normalization.apply(observation)
         for i in range(layers):
             x = x @ weights[f"W{i}"] + weights[f"b{i}"]
             x = np.maximum(x, 0) if i < layers - 1 else center + half_range * np.tanh(x)
@@ -424,6 +443,17 @@ DAMAGED_FILE_ERRORS = (
     IndexError,
     pickle.UnpicklingError,
 )
+
+
+def checkpoint_normalization(path: Path) -> StateNormalization | None:
+    """The state normalization a checkpoint holds, or None (a run without one, or a checkpoint from before it)."""
+    try:
+        payload = torch.load(path, weights_only=True)
+    except DAMAGED_FILE_ERRORS:
+        return None  # load_checkpoint, which reads it first, says what is wrong with it
+    if "observation_mean" not in payload:
+        return None
+    return StateNormalization(payload["observation_mean"].numpy(), payload["observation_std"].numpy())
 
 
 def load_checkpoint(path: Path) -> tuple[int, np.ndarray, np.ndarray, tuple[str, str]]:

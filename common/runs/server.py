@@ -24,6 +24,7 @@ from common.algorithm.aggregation import (
 from common.algorithm.learner import ModelSpec, initial_vectors
 from common.algorithm.packing import check_vector, parameter_count, unpack_into
 from common.algorithm.report import ClientReport, non_finite_metrics
+from common.data.normalization import MomentsError, ObservationMoments, StateNormalization, pooled
 from common.files import write_json
 from common.runs.config import ConfigError, ExperimentConfig
 from common.runs.datasets import reference_returns
@@ -34,6 +35,7 @@ from common.runs.recorder import (
     NOT_EVALUATED,
     AggregatedRound,
     RunRecorder,
+    checkpoint_normalization,
     export_policy,
     load_checkpoint,
     read_metric_rows,
@@ -116,6 +118,7 @@ class FederatedServer:
         critic_vector: np.ndarray,
         completed_rounds: int = 0,
         known_sizes: dict[str, int] | None = None,
+        normalization: StateNormalization | None = None,
     ) -> None:
         self.config, self.task, self.spec, self.recorder = config, task, spec, recorder
         self.known_sizes = known_sizes or {}  # |D_i| the server knows (a partition on its host), by client name
@@ -127,6 +130,7 @@ class FederatedServer:
         self.critic_length = parameter_count(spec.critic())
         self.evaluation_actor = spec.actor()
         self.aggregation = Aggregation(config, recorder.run_dir, completed_rounds)  # robust or DP rule, if any
+        self.normalization = normalization  # state_normalization federated: pooled before round 1, then kept
 
     @classmethod
     def start(cls, config: ExperimentConfig, run_dir: Path) -> FederatedServer:
@@ -134,7 +138,7 @@ class FederatedServer:
         task = run_task(config)
         spec = task.model_spec(config.hidden_sizes)
         actor_vector, critic_vector = initial_vectors(spec, config.seed)
-        completed = 0
+        completed, normalization = 0, None
         point = resume_point(run_dir)
         if point is not None:
             completed, actor_vector, critic_vector, fingerprints = point
@@ -143,6 +147,7 @@ class FederatedServer:
                     f"{run_dir / 'checkpoints' / 'latest.pt'}: checkpoint is for model layout "
                     f"{fingerprints}, not this config's"
                 )
+            normalization = checkpoint_normalization(run_dir / "checkpoints" / "latest.pt")
         recorder = RunRecorder(
             run_dir,
             config,
@@ -153,7 +158,31 @@ class FederatedServer:
         )
         # task offline: |D_i| is checked only against sizes an operator declares, never read from the clients' data
         known_sizes = {} if is_offline(config) else client_sizes_by_name(config)
-        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, known_sizes)
+        return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, known_sizes, normalization)
+
+    @property
+    def wants_observation_moments(self) -> bool:
+        """Whether the clients must report their observation moments before the next round."""
+        return self.config.state_normalization == "federated" and self.normalization is None
+
+    def pool_observation_moments(self, replies: dict[str, object]) -> StateNormalization:
+        """The run's mean and std from each client's moments (``.npy`` bytes, as they travel); a malformed
+        reply is one warning and left out, like a bad fit reply. None usable: the run fails."""
+        usable = []
+        for name, blob in sorted(replies.items()):
+            try:
+                usable.append(ObservationMoments.from_npy(blob, self.spec.obs_dim))
+            except MomentsError as error:
+                log.warning("leaving the observation moments of %s out of the state normalization: %s", name, error)
+        if not usable:
+            reason = "state_normalization federated: no client reported usable observation moments"
+            self.recorder.fail(reason, self.completed_rounds)
+            raise RunFailed(reason)
+        self.normalization = pooled(usable)
+        log.info(
+            "state normalization from %d clients' moments (%d observations)", len(usable), sum(m.count for m in usable)
+        )
+        return self.normalization
 
     @property
     def remaining_rounds(self) -> int:
@@ -264,7 +293,14 @@ class FederatedServer:
             episodes = self.config.final_eval_episodes if is_last else self.config.eval_episodes
             evaluation = self.evaluate(episodes, evaluation_seed(self.config.seed, server_round)) if episodes else None
         line = self.recorder.record_round(server_round, aggregated, evaluation, round_wall_s)
-        save_checkpoint(self.recorder.run_dir, server_round, self.actor_vector, self.critic_vector, self.fingerprints)
+        save_checkpoint(
+            self.recorder.run_dir,
+            server_round,
+            self.actor_vector,
+            self.critic_vector,
+            self.fingerprints,
+            self.normalization,
+        )
         self.completed_rounds = server_round
         if is_last:
             line += "\n" + self.finish(server_round, evaluation)
@@ -304,13 +340,13 @@ class FederatedServer:
 
     def evaluate(self, episodes: int, seed: int) -> EpisodeStats:
         unpack_into(self.evaluation_actor, self.actor_vector)
-        return evaluate_actor(self.task, self.evaluation_actor, episodes, seed)
+        return evaluate_actor(self.task, self.evaluation_actor, episodes, seed, self.normalization)
 
     def export_final_policy(self) -> Path:
         unpack_into(self.evaluation_actor, self.actor_vector)
-        path = export_policy(self.recorder.run_dir, self.evaluation_actor)
+        path = export_policy(self.recorder.run_dir, self.evaluation_actor, self.normalization)
         self.task.plot_policies(
             self.recorder.run_dir / "trajectories.png",
-            {f"learned: {self.config.algorithm}": as_policy(self.evaluation_actor)},
+            {f"learned: {self.config.algorithm}": as_policy(self.evaluation_actor, self.normalization)},
         )
         return path
