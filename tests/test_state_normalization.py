@@ -1,0 +1,217 @@
+"""state_normalization: federated: the server pools each client's observation count, sum and sum of squares into
+the mean and std of the pooled data; clients train, the server evaluates and the exported policy acts, on
+(s - mean) / std."""
+
+from __future__ import annotations
+
+import io
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from common.algorithm.packing import unpack_into
+from common.data.normalization import STD_EPSILON, MomentsError, ObservationMoments, StateNormalization, pooled
+from common.data.transitions import load_npz
+from common.runs.config import load_config
+from common.runs.recorder import checkpoint_normalization, numpy_policy
+from common.runs.server import FederatedServer
+from fedora_client.fit import normalized
+from fedora_server.cli import main
+from tests import offline_data as data
+from tests.test_offline_task import fedora
+
+LOW, HIGH = tuple(data.LOW.tolist()), tuple(data.HIGH.tolist())
+
+
+def client_files(directory: Path) -> dict[str, str]:
+    """Two clients whose observations have different scales and offsets, so the pooled numbers differ from
+    either client's and from (0, 1)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for seed, (name, offset, scale) in enumerate((("alice", 5.0, 1.0), ("bob", -3.0, 20.0))):
+        arrays = data.flat(data.episodes(seed, 2, 100))
+        for key in ("observations", "next_observations"):
+            arrays[key] = (arrays[key] * scale + offset).astype(np.float32)
+        files[name] = str(directory / f"{name}.npz")
+        np.savez(files[name], **arrays)
+    return files
+
+
+def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
+    values = {
+        "task": "offline",
+        "rounds": 2,
+        "local_epochs": 1,
+        "hidden_sizes": [16, 16],
+        "batch_size": 64,
+        "client_datasets": clients,
+        "action_low": list(LOW),
+        "action_high": list(HIGH),
+        "output_dir": str(path.parent / "runs"),
+        "state_normalization": "federated",
+        **extra,
+    }
+    path.write_text(yaml.safe_dump(values))
+    return path
+
+
+def pooled_from_files(clients: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
+    """What TD3-BC computes on the pooled data: numpy's mean and std over every client's observations, + 1e-3."""
+    observations = np.concatenate([load_npz(path).observations for path in clients.values()]).astype(np.float64)
+    return observations.mean(axis=0), observations.std(axis=0) + STD_EPSILON
+
+
+def check_recorded(run_dir: Path, clients: dict[str, str]) -> None:
+    """policy.npz and the checkpoint hold the pooled data's mean and std; the numpy loader's action on raw s is
+    the torch actor's on (s - mean) / std."""
+    mean, std = pooled_from_files(clients)
+    exported = np.load(run_dir / "policy.npz")
+    np.testing.assert_allclose(exported["observation_mean"], mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(exported["observation_std"], std, rtol=1e-9, atol=1e-9)
+    checkpointed = checkpoint_normalization(run_dir / "checkpoints" / "latest.pt")
+    assert checkpointed is not None
+    np.testing.assert_array_equal(checkpointed.mean, exported["observation_mean"])
+    np.testing.assert_array_equal(checkpointed.std, exported["observation_std"])
+
+    config = load_config(run_dir / "config.yaml")
+    server = FederatedServer.start(config, run_dir)  # resumes from the checkpoint: no client is asked again
+    assert server.normalization is not None and not server.wants_observation_moments
+    np.testing.assert_array_equal(server.normalization.mean, checkpointed.mean)
+    actor = server.spec.actor()
+    unpack_into(actor, server.actor_vector)
+    raw = np.concatenate([load_npz(path).observations[:50] for path in clients.values()])
+    with torch.no_grad():
+        expected = actor(torch.as_tensor(((raw - mean) / std).astype(np.float32))).numpy()
+    np.testing.assert_allclose(numpy_policy(run_dir / "policy.npz")(raw), expected, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(expected, actor(torch.as_tensor(raw)).detach().numpy(), atol=1e-3)  # it matters
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(
+        hnp.arrays(
+            np.float32,
+            st.tuples(st.integers(1, 40), st.just(3)),
+            elements=st.floats(-1e3, 1e3, width=32),
+        ),
+        min_size=1,
+        max_size=4,
+    ),
+    st.floats(-1e3, 1e3),
+)
+def test_pooled_moments_give_the_pooled_datas_mean_and_std(parts, offset):
+    parts = [(part + np.float32(offset)).astype(np.float32) for part in parts]
+    moments = [
+        ObservationMoments.from_npy(
+            ObservationMoments(len(p), p.astype(np.float64).sum(0), np.square(p.astype(np.float64)).sum(0)).to_npy(),
+            3,
+        )
+        for p in parts
+    ]
+    got = pooled(moments)
+    everything = np.concatenate(parts).astype(np.float64)
+    scale = 1.0 + np.abs(everything).max()
+    np.testing.assert_allclose(got.mean, everything.mean(axis=0), rtol=1e-12, atol=1e-12 * scale)
+    # E[x^2] - mean^2 loses digits to cancellation when |mean| >> std: float64 rounding of scale^2
+    np.testing.assert_allclose(got.std, everything.std(axis=0) + STD_EPSILON, rtol=1e-6, atol=1e-6 * scale)
+    assert np.all(got.std >= STD_EPSILON)
+
+
+def good_moments(obs_dim: int = 3) -> ObservationMoments:
+    return ObservationMoments(4, np.arange(obs_dim, dtype=np.float64), np.full(obs_dim, 10.0))
+
+
+def npy(vector: np.ndarray) -> bytes:
+    stream = io.BytesIO()
+    np.save(stream, vector)
+    return stream.getvalue()
+
+
+BAD_MOMENTS = {
+    "wrong-width": good_moments(4).to_npy(),
+    "nan": npy(np.array([4.0, np.nan, 1, 2, 1, 1, 1])),
+    "negative-count": npy(np.array([-4.0, 0, 1, 2, 1, 1, 1])),
+    "fractional-count": npy(np.array([2.5, 0, 1, 2, 1, 1, 1])),
+    "negative-square": npy(np.array([4.0, 0, 1, 2, 1, -1, 1])),
+    "float32": npy(np.zeros(7, dtype=np.float32)),
+    "pickled": npy(np.array([None] * 7, dtype=object)),
+    "garbage": b"\x93NUMPY garbage",
+    "huge": b"\x93NUMPY" + bytes(10**6),
+    "not-bytes": "1,2,3",
+    "missing": None,
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_MOMENTS))
+def test_malformed_moments_are_refused_with_a_reason(case):
+    with pytest.raises(MomentsError):
+        ObservationMoments.from_npy(BAD_MOMENTS[case], 3)
+
+
+def test_the_server_leaves_malformed_moments_out_with_one_warning_each(tmp_path, caplog):
+    clients = client_files(tmp_path / "owners")
+    config = load_config(write_config(tmp_path / "own.yaml", clients, observation_dim=3))
+    server = FederatedServer.start(config, tmp_path / "run")
+    assert server.wants_observation_moments
+    alice = ObservationMoments.of(load_npz(clients["alice"]))
+    replies = {"alice": alice.to_npy(), **{f"bad-{case}": blob for case, blob in BAD_MOMENTS.items()}}
+    with caplog.at_level(logging.WARNING, logger="fedora.server"):
+        normalization = server.pool_observation_moments(replies)
+    expected = pooled([alice])
+    np.testing.assert_array_equal(normalization.mean, expected.mean)
+    np.testing.assert_array_equal(normalization.std, expected.std)
+    warned = [record.getMessage() for record in caplog.records if record.levelno == logging.WARNING]
+    assert len(warned) == len(BAD_MOMENTS) and all(any(f"bad-{c} " in w for w in warned) for c in BAD_MOMENTS)
+
+
+def test_a_client_refuses_a_fit_config_without_the_servers_mean_and_std(tmp_path):
+    dataset = load_npz(client_files(tmp_path)["alice"])
+    with pytest.raises(ValueError, match="client-a: the server's fit config"):
+        normalized(dataset, {}, "client-a")
+    mean, std = StateNormalization(np.ones(3), np.full(3, 2.0)).to_wire()
+    with pytest.raises(ValueError, match="not positive"):
+        normalized(dataset, {"observation-mean": mean, "observation-std": "1,0,1"}, "client-a")
+    done = normalized(dataset, {"observation-mean": mean, "observation-std": std}, "client-a")
+    np.testing.assert_allclose(done.next_observations, (dataset.next_observations - 1) / 2, rtol=1e-6)
+
+
+def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkeypatch):
+    clients = client_files(tmp_path / "owners")
+    config = write_config(tmp_path / "own.yaml", clients, engine="batched")
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(config)]) == 0
+    [run_dir] = list((tmp_path / "runs").iterdir())
+    check_recorded(run_dir, clients)
+
+
+def test_flower_simulation_pools_the_clients_moments_before_round_1(tmp_path):
+    clients = client_files(tmp_path / "owners")
+    config = write_config(tmp_path / "own.yaml", clients, state_normalization="none")
+    result = fedora(tmp_path, "run", str(config), "--set", "state_normalization=federated")
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    [run_dir] = list((tmp_path / "runs").iterdir())
+    check_recorded(run_dir, clients)
+    assert "state normalization from 2 clients' moments (400 observations)" in result.stdout + result.stderr
+
+
+@pytest.mark.parametrize(
+    ("setting", "named"),
+    [
+        (["state_normalization=zscore"], "one of none, federated"),
+        (["state_normalization=federated", "algorithm=centralized"], "none for algorithm centralized"),
+    ],
+)
+def test_a_bad_setting_is_one_line_naming_the_field(tmp_path, capsys, monkeypatch, setting, named):
+    monkeypatch.chdir(tmp_path)
+    config = write_config(tmp_path / "own.yaml", client_files(tmp_path / "owners"), state_normalization="none")
+    assert main(["run", str(config), *(arg for item in setting for arg in ("--set", item))]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "'state_normalization'" in error and named in error, error
+    assert not (tmp_path / "runs").exists()
