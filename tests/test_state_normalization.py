@@ -4,6 +4,7 @@ the mean and std of the pooled data; clients train, the server evaluates and the
 
 from __future__ import annotations
 
+import csv
 import io
 import logging
 from pathlib import Path
@@ -20,8 +21,11 @@ from common.algorithm.packing import unpack_into
 from common.data.normalization import STD_EPSILON, MomentsError, ObservationMoments, StateNormalization, pooled
 from common.data.transitions import load_npz
 from common.runs.config import load_config
+from common.runs.evaluation import evaluate_actor
 from common.runs.recorder import checkpoint_normalization, numpy_policy
 from common.runs.server import FederatedServer
+from common.tasks import get_task
+from common.tasks.base import rollout
 from fedora_client.fit import normalized
 from fedora_server.cli import main
 from tests import offline_data as data
@@ -193,12 +197,14 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
 
 def test_flower_simulation_pools_the_clients_moments_before_round_1(tmp_path):
     clients = client_files(tmp_path / "owners")
-    config = write_config(tmp_path / "own.yaml", clients, state_normalization="none")
+    config = write_config(tmp_path / "own.yaml", clients, state_normalization="none", rounds=1)
     result = fedora(tmp_path, "run", str(config), "--set", "state_normalization=federated")
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     [run_dir] = list((tmp_path / "runs").iterdir())
     check_recorded(run_dir, clients)
-    assert "state normalization from 2 clients' moments (400 observations)" in result.stdout + result.stderr
+    assert "state normalization from 2 clients' moments (400 observations)" in (run_dir / "logs/flower.log").read_text()
+    # both clients' fits used the mean and std of the fit config (without them a client's fit raises)
+    assert [row["clients_used"] for row in csv.DictReader((run_dir / "metrics.csv").open())] == ["2"]
 
 
 @pytest.mark.parametrize(
@@ -215,3 +221,17 @@ def test_a_bad_setting_is_one_line_naming_the_field(tmp_path, capsys, monkeypatc
     error = capsys.readouterr().err.strip()
     assert len(error.splitlines()) == 1 and "'state_normalization'" in error and named in error, error
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_servers_online_evaluation_acts_on_normalized_raw_observations():
+    task = get_task("pendulum")
+    actor = task.model_spec((16, 16)).actor()
+    normalization = StateNormalization(np.array([0.5, -0.5, 1.0]), np.array([0.1, 2.0, 4.0]))
+
+    @torch.no_grad()
+    def by_hand(observations: np.ndarray, _: list[int]) -> np.ndarray:
+        return actor(torch.as_tensor(((observations - normalization.mean) / normalization.std).astype(np.float32)))
+
+    expected = rollout(task, lambda o, i: by_hand(o, i).numpy(), 2, seed=3)
+    assert evaluate_actor(task, actor, 2, 3, normalization) == expected
+    assert evaluate_actor(task, actor, 2, 3) != expected
