@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from flwr.common import Code, GetPropertiesRes, Status, ndarrays_to_parameters
+from flwr.server import SimpleClientManager
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -20,6 +22,7 @@ from hypothesis.extra import numpy as hnp
 from common.algorithm.packing import unpack_into
 from common.data.normalization import STD_EPSILON, MomentsError, ObservationMoments, StateNormalization, pooled
 from common.data.transitions import load_npz
+from common.runs.benchmark import synthetic_dataset
 from common.runs.config import load_config
 from common.runs.evaluation import evaluate_actor
 from common.runs.recorder import checkpoint_normalization, numpy_policy
@@ -29,6 +32,8 @@ from common.tasks.base import rollout
 from fedora_client.fit import normalized
 from fedora_server.cli import main
 from tests import offline_data as data
+from tests.strategy_rounds import NamedProxy, make_strategy
+from tests.test_bad_input_replies import logged_messages
 from tests.test_offline_task import fedora
 
 LOW, HIGH = tuple(data.LOW.tolist()), tuple(data.HIGH.tolist())
@@ -235,3 +240,45 @@ def test_the_servers_online_evaluation_acts_on_normalized_raw_observations():
     expected = rollout(task, lambda o, i: by_hand(o, i).numpy(), 2, seed=3)
     assert evaluate_actor(task, actor, 2, 3, normalization) == expected
     assert evaluate_actor(task, actor, 2, 3) != expected
+
+
+class MomentsProxy(NamedProxy):
+    """A node answering get_properties with its name and the moments it was given (or raising them)."""
+
+    def __init__(self, cid: str, name: str, moments: object) -> None:
+        super().__init__(cid)
+        self.name, self.moments, self.asked = name, moments, []
+
+    def get_properties(self, ins, *args, **kwargs) -> GetPropertiesRes:
+        self.asked.append(dict(ins.config))
+        if isinstance(self.moments, Exception):
+            raise self.moments
+        return GetPropertiesRes(Status(Code.OK, ""), {"client-name": self.name, "observation-moments": self.moments})
+
+
+def test_the_strategy_asks_every_node_once_before_round_1_and_sends_the_pooled_numbers(tmp_path):
+    strategy = make_strategy(tmp_path, state_normalization="federated")
+    rng = np.random.default_rng(0)
+    good = [ObservationMoments.of(synthetic_dataset(50 + 10 * k, 3, 1, seed=k)) for k in range(2)]
+    proxies = [
+        MomentsProxy("n0", "client-000", good[0].to_npy()),
+        MomentsProxy("n1", "client-001", good[1].to_npy()),
+        MomentsProxy("n2", "client-002", npy(rng.normal(size=9))),  # the width of 4 dimensions
+        MomentsProxy("n3", "client-003", RuntimeError("dataset gone")),
+    ]
+    manager = SimpleClientManager()
+    for proxy in proxies:
+        manager.register(proxy)
+    parameters = ndarrays_to_parameters([strategy.server.actor_vector, strategy.server.critic_vector])
+    with logged_messages() as messages:
+        instructions = strategy.configure_fit(1, parameters, manager)
+        strategy.configure_fit(2, parameters, manager)
+    expected = pooled(good)
+    assert len(instructions) == 4
+    for _, fit_ins in instructions:
+        got = StateNormalization.from_wire(fit_ins.config["observation-mean"], fit_ins.config["observation-std"], 3)
+        np.testing.assert_array_equal(got.mean, expected.mean)
+        np.testing.assert_array_equal(got.std, expected.std)
+    assert all(len(proxy.asked) == 1 and proxy.asked[0] == {"observation-moments": True} for proxy in proxies)
+    left_out = [m for m in messages if "client-002" in m or "n3" in m]
+    assert len(left_out) == 2 and all("\n" not in m for m in left_out), messages
