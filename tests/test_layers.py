@@ -9,7 +9,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 COMMON = REPO / "common"
 # Layer of each top-level part of common/; a module may import its own layer and the ones below.
-LAYERS = {"files": 0, "seeds": 0, "data": 1, "algorithm": 2, "tasks": 3, "runs": 4}
+LAYERS = {"files": 0, "figures": 0, "seeds": 0, "data": 1, "algorithm": 2, "tasks": 3, "runs": 4}
+# Third-party modules that take seconds to import and that most processes never use: imported where first used,
+# so that a ClientApp, the client worker and `fedora --help` start without them.
+LAZY_IMPORTS = {"matplotlib", "rliable", "dp_accounting", "torch.utils.tensorboard"}
 
 
 def module_name(path: Path) -> str:
@@ -21,7 +24,7 @@ def modules() -> dict[str, ast.Module]:
     return {module_name(path): ast.parse(path.read_text(), str(path)) for path in COMMON.rglob("*.py")}
 
 
-def imported_modules(tree: ast.Module) -> list[tuple[str, ast.stmt]]:
+def imported_modules(tree: ast.AST) -> list[tuple[str, ast.stmt]]:
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module:
@@ -68,11 +71,21 @@ def test_common_has_no_import_cycle():
         visit(module, (module,))
 
 
-def test_no_import_inside_a_function_in_common():
+def test_no_import_inside_a_function_in_common_but_the_slow_optional_ones():
     nested = []
     for module, tree in modules().items():
         for function in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
-            for node in ast.walk(function):
-                if isinstance(node, (ast.Import, ast.ImportFrom)):
-                    nested.append(f"{module}:{node.lineno} in {function.name}()")
+            for imported, node in imported_modules(function):
+                if not any(imported == lazy or imported.startswith(lazy + ".") for lazy in LAZY_IMPORTS):
+                    nested.append(f"{module}:{node.lineno} in {function.name}() imports {imported}")
     assert not nested, "\n".join(nested)
+
+
+def test_the_slow_optional_modules_are_not_imported_at_start_up():
+    import json
+    import subprocess
+    import sys
+
+    probe = "import json, sys, fedora_server.cli, fedora_client.app; print(json.dumps(sorted(sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=REPO)
+    assert not LAZY_IMPORTS & set(json.loads(loaded.stdout))

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 
-import dp_accounting
 import numpy as np
 
 DP_MODES = ("none", "fixed", "adaptive")
@@ -92,6 +91,8 @@ def epsilon(noise_multiplier: float, rounds: int, num_clients: int, sampled_clie
         return math.inf
     if rounds == 0:
         return 0.0
+    import dp_accounting  # with scipy, seconds to import: only runs with DP pay it
+
     gaussian = dp_accounting.GaussianDpEvent(noise_multiplier / 2)  # replace-one: the sum moves by up to 2C
     event = (
         gaussian

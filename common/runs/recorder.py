@@ -12,16 +12,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import matplotlib
 import numpy as np
 import torch
-from matplotlib import pyplot as plt
-from torch.utils.tensorboard import SummaryWriter
 
 from common.algorithm.aggregation import weight_entropy
 from common.algorithm.networks import Actor
 from common.algorithm.report import METRIC_FIELDS, ClientReport
 from common.data.normalization import StateNormalization
+from common.figures import pyplot
 from common.files import atomic_open, write_json, write_with
 from common.runs.config import ConfigError, ExperimentConfig, to_yaml
 from common.tasks.base import (
@@ -30,8 +28,6 @@ from common.tasks.base import (
     EpisodeStats,
     normalized_score,
 )
-
-matplotlib.use("Agg")  # files only, never a window
 
 
 @dataclass(frozen=True)
@@ -93,6 +89,8 @@ class RunRecorder:
         ]
         self.started = time.monotonic()
         run_dir.mkdir(parents=True, exist_ok=True)
+        from torch.utils.tensorboard import SummaryWriter  # seconds to import: only a recording server pays it
+
         self.tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
 
     def record_round(
@@ -248,7 +246,7 @@ class RunRecorder:
 
     def plot(self) -> None:
         evaluated = [r for r in self.rows if "server_return" in r]
-        figure, axis = plt.subplots(figsize=(6, 4))
+        figure, axis = pyplot().subplots(figsize=(6, 4))
         rounds = [r["round"] for r in evaluated]
         scores = np.array([r["normalized_score"] for r in evaluated], dtype=np.float64)
         spread = np.array(
@@ -280,7 +278,7 @@ class RunRecorder:
         self._save_figure(figure, "server_return.png")
 
         names = sorted({key.split("/", 1)[1] for r in self.rows for key in r if key.startswith("actor_weight/")})
-        figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+        figure, axes = pyplot().subplots(1, 2, figsize=(11, 4))
         for axis, field, label in (
             (axes[0], "actor_weight", "actor weight $w_i$"),
             (axes[1], "local_decay", "local-loss weight (decay)"),
@@ -316,7 +314,7 @@ class RunRecorder:
     def _save_figure(self, figure: Any, name: str) -> None:
         figure.tight_layout()
         write_with(self.run_dir / name, lambda stream: figure.savefig(stream, format="png", dpi=120))
-        plt.close(figure)
+        pyplot().close(figure)
 
 
 # A metrics.csv cell may hold a client's name, which a client chose: read any length this process could write.

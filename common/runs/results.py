@@ -23,20 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import matplotlib
 import numpy as np
 import yaml
-from matplotlib import pyplot as plt
-from rliable import library as rly
-from rliable import metrics as rly_metrics
 
+from common.figures import pyplot
 from common.files import write_json, write_with
 from common.runs.config import ALGORITHM_PRESETS, ALGORITHMS, ConfigError
 from common.runs.recorder import read_metric_rows
 from common.runs.rundir import read_summary
 from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
-
-matplotlib.use("Agg")
 
 # Fields that differ between the seeds of one cell, or only say where a run lives.
 PER_RUN_FIELDS = ("seed", "output_dir", "data_dir", "partition_dir")
@@ -152,6 +147,9 @@ def stats(per_seed: dict[int, float]) -> dict[str, Any]:
 
 def iqm_interval(values: Sequence[float]) -> dict[str, float]:
     """IQM over seeds with its 95% stratified-bootstrap interval (rliable)."""
+    from rliable import library as rly  # with its arch and scipy, seconds to import: only reports pay it
+    from rliable import metrics as rly_metrics
+
     scores = np.asarray(values, dtype=np.float64)[:, None]  # runs x tasks
     point, interval = rly.get_interval_estimates(
         {"cell": scores}, lambda x: np.array([rly_metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS
@@ -399,7 +397,7 @@ def plot_curves(cells: list[dict[str, Any]], path: Path) -> bool:
     drawn = [cell for cell in cells if cell.get("curve", {}).get("round")]
     if not drawn:
         return False
-    figure, axis = plt.subplots(figsize=(7, 4.5))
+    figure, axis = pyplot().subplots(figsize=(7, 4.5))
     for index, cell in enumerate(drawn):
         rounds, mean, std = (np.array(cell["curve"][key]) for key in ("round", "mean", "std"))
         colour = _colour(cell, drawn, index)
@@ -420,7 +418,7 @@ def plot_weights(cells: list[dict[str, Any]], path: Path) -> bool:
     drawn = [cell for cell in cells if cell.get("weights_by_level")][:6]
     if not drawn:
         return False
-    figure, axes = plt.subplots(len(drawn), 2, figsize=(11, 3.2 * len(drawn)), squeeze=False)
+    figure, axes = pyplot().subplots(len(drawn), 2, figsize=(11, 3.2 * len(drawn)), squeeze=False)
     for row, cell in zip(axes, drawn):
         for axis, field, label in (
             (row[0], "actor_weight", "actor weight $w_i$"),
@@ -442,4 +440,4 @@ def plot_weights(cells: list[dict[str, Any]], path: Path) -> bool:
 def _save(figure: Any, path: Path) -> None:
     figure.tight_layout()
     write_with(path, lambda stream: figure.savefig(stream, format="png", dpi=110))
-    plt.close(figure)
+    pyplot().close(figure)

@@ -6,12 +6,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
+from common.figures import pyplot
 from common.files import write_with
 from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS, Policy
 from common.tasks.turtlebot.behaviours import BEHAVIOUR_LEVELS, make_behaviour
@@ -56,6 +53,7 @@ def plot_trajectories(
 ) -> None:
     """Draw each policy's path from the scene's start; write ``path`` (PNG) atomically."""
     scene = _scene(scene)
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(6, 6))
     x_min, x_max, y_min, y_max = scene.boundary
     axes.add_patch(
