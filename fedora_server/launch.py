@@ -50,7 +50,12 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def wait_for_port(port: int, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+# A SuperLink that has not exited is still starting: on a host busy with other work its imports alone took
+# over 60 s here. A dead one fails at once (below), so the long bound only ever waits on a live process.
+SUPERLINK_START_S = 300.0
+
+
+def wait_for_port(port: int, process: subprocess.Popen, timeout_s: float = SUPERLINK_START_S) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if process.poll() is not None:

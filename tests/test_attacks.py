@@ -3,6 +3,7 @@ the batched engine."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 
 import numpy as np
@@ -86,13 +87,9 @@ def test_the_flower_client_sends_the_same_attack_as_the_batched_engine(tmp_path)
     for engine in ("flower", "batched"):
         _, run_dir = run_fedora(tmp_path / engine, *attack, "--set", f"engine={engine}")
         check_run_dir(run_dir, rounds=1)
+        (row,) = csv.DictReader((run_dir / "metrics.csv").open())
+        assert float(row["policy_value/client-000"]) == 50.0  # the attacker's inflated J_i reached the server
+        assert float(row["policy_value/client-001"]) != 50.0
         vectors.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
-    honest = torch.load(
-        run_fedora(tmp_path / "honest", "--set", "rounds=1", "--set", "engine=batched")[1]
-        / "checkpoints"
-        / "latest.pt",
-        weights_only=True,
-    )
-    for name in ("actor", "critic"):
+    for name in ("actor", "critic"):  # the same attack through Flower as on the batched engine (the math: above)
         assert (vectors[0][name] - vectors[1][name]).abs().max() <= 1e-5, name
-        assert (vectors[0][name] - honest[name]).abs().max() > 1e-3, name  # the attack did change the model

@@ -1,12 +1,16 @@
 """Bad input, third pass (issue 31): run directories that collide, settings that cannot run, damaged run files,
 results that were wrong or unflagged, huge grids, and failed starts that left run directories behind.
 
-Every case runs the real ``fedora`` command in a subprocess on tiny Pendulum runs (batched engine); a refusal
-is one line on stderr and exit status 2, never a traceback.
+Every case runs ``fedora``'s entry point, ``fedora_server.cli.main``, on tiny Pendulum runs (batched engine, one
+thread), in this process with its output captured (a fresh interpreter's start-up, 10-25 s here, was most of each
+case's time), and the first one also as a user starts it, in a subprocess. A refusal is one line on stderr and
+exit status 2, never a traceback.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -29,18 +33,31 @@ TINY = {
     "batch_size": 64,
     "client_mix": {"expert": 1, "random": 1},
     "engine": "batched",
+    "parallel_clients": 1,  # one thread: the batched engine's two would wait on each other beside the other worker
 }
 TINY_SETS = [item for key, value in TINY.items() for item in ("--set", f"{key}={json.dumps(value)}")]
 
 
-def fedora(*args: str, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
+def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """``fedora ARGS`` in this process, under ``env``, its exit status and output captured."""
+    from fedora_server.cli import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    saved = dict(os.environ)
+    os.environ.update(env)
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            status = main(list(args))
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return subprocess.CompletedProcess(["fedora", *args], status, stdout.getvalue(), stderr.getvalue())
+
+
+def fedora_process(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    """``fedora ARGS`` as a user starts it: the console entry point in a fresh interpreter."""
     return subprocess.run(
-        [sys.executable, "-m", "fedora_server.cli", *args],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
+        [sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True, timeout=300
     )
 
 
@@ -94,7 +111,7 @@ def copied_run(finished: Path, tmp_path: Path, unfinished: bool = True) -> Path:
 
 def test_cells_whose_names_map_to_one_run_directory_are_refused(tmp_path, env):
     cells = [{"name": "a b", "set": {"local_epochs": 1}}, {"name": "a_b", "set": {"local_epochs": 2}}]
-    process = fedora(
+    process = fedora_process(
         "experiment",
         str(experiment_file(tmp_path / "e.yaml", cells=cells)),
         "--out",
@@ -152,9 +169,7 @@ def test_report_counts_each_cell_and_seed_once(finished, tmp_path, env):
 )
 def test_settings_beyond_memory_are_refused_before_a_run_directory(tmp_path, env, setting, field):
     out = tmp_path / "runs"
-    process = fedora(
-        "run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env, timeout=300
-    )
+    process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env)
     assert_one_line(process, field, "memory")
     assert not out.exists()
 
@@ -281,7 +296,7 @@ def test_a_grid_over_the_threshold_asks_for_yes(tmp_path, env):
     # every run would fail at once on the missing partition: what this test times is the refusal before it
     file = big_grid(tmp_path / "e.yaml", 30, 50, {"partition_dir": str(tmp_path / "none")})
     started = time.monotonic()
-    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), env=env, timeout=240)
+    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), env=env)
     assert_one_line(process, "1500 runs", "--yes")
     assert time.monotonic() - started < 120  # the refusal comes before planning: what remains is start-up
     assert not (tmp_path / "out").exists()
@@ -290,7 +305,7 @@ def test_a_grid_over_the_threshold_asks_for_yes(tmp_path, env):
 def test_planning_is_linear_in_the_grid(tmp_path, env):
     file = big_grid(tmp_path / "e.yaml", 100, 100)
     started = time.monotonic()
-    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), "--list", "--yes", env=env, timeout=150)
+    process = fedora("experiment", str(file), "--out", str(tmp_path / "out"), "--list", "--yes", env=env)
     assert process.returncode == 0, process.stderr[-3000:]
     assert len(process.stdout.splitlines()) == 10_000
     assert time.monotonic() - started < 120  # was 4 min 44 s; about 30 s here beside other runs
@@ -311,9 +326,7 @@ def test_failed_starts_leave_no_run_directory(tmp_path, env, setting, field):
     out = tmp_path / "runs"
     out.mkdir()
     (out / "kept.txt").write_text("someone else's")
-    process = fedora(
-        "run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env, timeout=300
-    )
+    process = fedora("run", "pendulum", *TINY_SETS, "--set", setting, "--set", f"output_dir={out}", env=env)
     assert_one_line(process, field)
     assert sorted(p.name for p in out.iterdir()) == ["kept.txt"]
 

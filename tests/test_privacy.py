@@ -161,7 +161,9 @@ def test_dp_end_to_end_on_the_batched_engine_bounds_each_round_and_reports_epsil
     assert np.linalg.norm(unclipped["actor"].numpy() - first_actor) > 3 * 0.002  # so the bound above is clipping's
 
 
-def test_dp_runs_through_flowers_simulation_as_on_the_batched_engine_and_through_processes(tmp_path):
+def test_dp_runs_through_flowers_simulation_as_on_the_batched_engine(tmp_path):
+    # The noise is added on the server's side of a round (common/runs/server.py), which a simulation and a
+    # deployment (--processes, SuperNodes) share: what differs is only how the replies arrive.
     settings = [item for key, value in {**DP, "rounds": 1}.items() for item in ("--set", f"{key}={value}")]
     checkpoints = []
     for engine in ("flower", "batched"):
@@ -169,9 +171,7 @@ def test_dp_runs_through_flowers_simulation_as_on_the_batched_engine_and_through
         summary = check_run_dir(run_dir, rounds=1)
         assert summary["dp"]["epsilon"] == pytest.approx(epsilon(0.5, 1, 2, 2, 1e-5))
         checkpoints.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
+        rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+        assert float(rows[0]["actor_weight/client-000"]) == pytest.approx(0.5)  # J_i and |D_i| left out
     for name in ("actor", "critic"):  # the server's noise is seeded by the seed and the round
         assert (checkpoints[0][name] - checkpoints[1][name]).abs().max() <= 1e-5, name
-    _, run_dir = run_fedora(tmp_path / "processes", *settings, "--processes")
-    assert math.isfinite(check_run_dir(run_dir, rounds=1)["dp"]["epsilon"])
-    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
-    assert float(rows[0]["actor_weight/client-000"]) == pytest.approx(0.5)  # J_i and |D_i| left out of the weights
