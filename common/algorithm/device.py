@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -84,3 +86,46 @@ def subnormals_flushed() -> Iterator[bool]:
     finally:
         if took:
             torch.set_flush_denormal(False)  # the process default
+
+
+class ThreadBudget:
+    """How many CPU threads the batched engine's next round should use: the requested number, fewer while other
+    processes keep this host's cores busy.
+
+    Its threads meet at a barrier at every parallel operation, so one thread that the kernel has given to another
+    process stalls all of them: with 2 threads beside one busy process a 10-client bench fell from 80.4 client
+    steps/s (1 thread) to 12.9. So each call measures the CPU time every other process used since the last call
+    (all busy CPU time in /proc/stat less this process's own) and leaves that many cores to them. Where /proc/stat
+    is absent it always gives the requested number.
+    """
+
+    def __init__(self, requested: int, cores: int | None = None) -> None:
+        self.requested = requested
+        self.cores = cores or os.cpu_count() or 1
+        self.last = _cpu_seconds()
+        self.last_wall = time.monotonic()
+
+    def threads(self, minimum_window_s: float = 0.2) -> int:
+        """Threads for the work that follows, from the other processes' load since the last call (at least
+        ``minimum_window_s`` of it: the first call waits that long)."""
+        waited = time.monotonic() - self.last_wall
+        if waited < minimum_window_s:
+            time.sleep(minimum_window_s - waited)
+        now, now_wall = _cpu_seconds(), time.monotonic()
+        if now is None or self.last is None:
+            return self.requested
+        (busy, own), (last_busy, last_own) = now, self.last
+        others = max(0.0, (busy - last_busy) - (own - last_own)) / max(now_wall - self.last_wall, 1e-6)
+        self.last, self.last_wall = now, now_wall
+        return max(1, min(self.requested, round(self.cores - others)))
+
+
+def _cpu_seconds() -> tuple[float, float] | None:
+    """(busy CPU seconds of every process on the host, this process's own CPU seconds), or None off Linux."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(value) for value in fields[:8])
+    own = os.times()
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK"), own.user + own.system

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -9,6 +10,7 @@ import torch
 
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.device import (
+    ThreadBudget,
     has_native_bf16,
     processor_name,
     retain_freed_memory,
@@ -48,9 +50,9 @@ def benchmark_local_update(
 ) -> dict[str, float | int | str]:
     """Two FEDORA rounds of ``clients`` Hopper-sized clients (the second with pi_prev, so every loss term is on);
     times the second. ``single``: one LocalLearner per client, one after another (as a round's clients share a
-    machine today); ``batched``: one BatchedLearner for all of them."""
-    if threads is not None:
-        torch.set_num_threads(threads)
+    machine today); ``batched``: one BatchedLearner for all of them. ``threads`` None: the batched engine's
+    choice, every core that other processes leave idle (:class:`ThreadBudget`)."""
+    torch.set_num_threads(threads if threads is not None else ThreadBudget(os.cpu_count() or 1).threads())
     freed_memory_retained = retain_freed_memory()
     with subnormals_flushed() as denormals_flushed:  # what the learners' training does, reported
         pass

@@ -145,6 +145,9 @@ class ExperimentConfig:
     device: str = "cpu"  # cpu | cuda | auto
     torch_threads: int = 1  # per client process; 2 clients share this 2-core machine
     parallel_clients: int = 2  # simulation: clients trained at the same time
+    # batched engine: fewer threads in a round while other processes keep the cores busy (its threads would wait
+    # on each other); the threads change the float rounding, so false keeps a run's numbers independent of load
+    adaptive_threads: bool = True
     output_dir: str = "runs"
 
     # --- task: offline (your own data, no simulator; see docs/own-data.md) ---

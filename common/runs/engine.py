@@ -21,7 +21,13 @@ import numpy as np
 import torch
 
 from common.algorithm.batched import BatchedLearner
-from common.algorithm.device import BF16_EMULATED, has_native_bf16, retain_freed_memory, training_device
+from common.algorithm.device import (
+    BF16_EMULATED,
+    ThreadBudget,
+    has_native_bf16,
+    retain_freed_memory,
+    training_device,
+)
 from common.algorithm.report import ClientReport, LocalUpdate
 from common.data.normalization import ObservationMoments
 from common.data.partitions import client_dataset_path, client_name
@@ -65,6 +71,7 @@ def together_key(config: ExperimentConfig) -> tuple[Any, ...]:
         config.precision,
         config.device,
         config.torch_threads,
+        config.adaptive_threads,
         config.parallel_clients,
     )
 
@@ -112,13 +119,14 @@ def run_batched_federations(runs: Sequence[BatchedRun]) -> None:
     if len(keys) != 1:
         raise ValueError(f"runs trained together must share {together_key.__doc__}; got {len(keys)} kinds")
     first = runs[0].config
-    torch.set_num_threads(first.torch_threads * first.parallel_clients)  # the CPU budget a simulation uses
+    threads = ThreadBudget(first.torch_threads * first.parallel_clients)  # the CPU budget a simulation uses
     retain_freed_memory()
     device = training_device(first.device)
     if first.precision == "bf16" and not has_native_bf16(device):
         runs[0].progress(BF16_EMULATED)
     federations = [federation for federation in map(_Federation, runs) if _needs_rounds(federation)]
     while federations:
+        torch.set_num_threads(threads.threads() if first.adaptive_threads else threads.requested)
         started = time.monotonic()
         members = [(federation, name) for federation in federations for name in federation.sampled()]
         updates = _train_together(federations[0].server, members, device)

@@ -45,7 +45,12 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
         help="bf16: matmuls under autocast (batched engine only); state and losses stay fp32",
     )
     bench.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    bench.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's choice)")
+    bench.add_argument(
+        "--threads",
+        type=positive_int,
+        default=None,
+        help="torch CPU threads (default: the cores other processes leave idle)",
+    )
     bench.add_argument("--obs-dim", type=positive_int, default=11, help="observation width (Hopper: 11)")
     bench.add_argument("--action-dim", type=positive_int, default=3, help="action width (Hopper: 3)")
     bench.add_argument("--json", action="store_true", help="end with one JSON line of the measurement")
