@@ -35,8 +35,8 @@ def holds(environ: Path, marker: bytes) -> bool:
         return False
 
 
-@pytest.mark.parametrize("algorithm", ["fedora", "hdafl"])
-def test_simulation_runtime_runs_a_tiny_federation(tmp_path, algorithm):
+def test_simulation_runtime_runs_a_tiny_federation(tmp_path):
+    algorithm = "fedora"
     process, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}")
     summary = check_run_dir(run_dir, rounds=2)
     assert "round   2/2" in process.stdout and "normalized score" in process.stdout
@@ -65,8 +65,9 @@ def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
 
 
 def test_a_seed_samples_the_same_clients_every_time(tmp_path):
+    # HDAFL here (the last layer of each actor stays local) keeps the second algorithm's Flower path covered
     partial = ["--set", "client_mix={expert: 3, random: 3}", "--set", "clients_per_round=3", "--set", "rounds=3"]
-    runs = [run_fedora(tmp_path / name, *partial)[1] for name in ("first", "second")]
+    runs = [run_fedora(tmp_path / name, *partial, "--set", "algorithm=hdafl")[1] for name in ("first", "second")]
     tables = []
     for run_dir in runs:
         rows = list(csv.DictReader((run_dir / "metrics.csv").open()))

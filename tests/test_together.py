@@ -63,7 +63,8 @@ EXPERIMENT = """
 name: together
 base: pendulum
 set: {rounds: 2, eval_every: 1, eval_episodes: 1, final_eval_episodes: 1, local_epochs: 1,
-      transitions_per_client: 300, hidden_sizes: [16, 16], batch_size: 64, client_mix: {expert: 1, degraded: 1}}
+      transitions_per_client: 300, hidden_sizes: [16, 16], batch_size: 64, client_mix: {expert: 1, degraded: 1},
+      parallel_clients: 1}
 grid: {algorithm: [fedora, fed-a], seed: [0, 1]}
 """
 

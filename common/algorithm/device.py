@@ -6,7 +6,7 @@ import contextlib
 import ctypes
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -99,19 +99,26 @@ class ThreadBudget:
     is absent it always gives the requested number.
     """
 
-    def __init__(self, requested: int, cores: int | None = None) -> None:
+    def __init__(
+        self,
+        requested: int,
+        cores: int | None = None,
+        cpu_seconds: Callable[[], tuple[float, float] | None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.requested = requested
         self.cores = cores or os.cpu_count() or 1
-        self.last = _cpu_seconds()
-        self.last_wall = time.monotonic()
+        self.cpu_seconds, self.clock = cpu_seconds or _cpu_seconds, clock
+        self.last = self.cpu_seconds()
+        self.last_wall = self.clock()
 
     def threads(self, minimum_window_s: float = 0.2) -> int:
         """Threads for the work that follows, from the other processes' load since the last call (at least
         ``minimum_window_s`` of it: the first call waits that long)."""
-        waited = time.monotonic() - self.last_wall
+        waited = self.clock() - self.last_wall
         if waited < minimum_window_s:
             time.sleep(minimum_window_s - waited)
-        now, now_wall = _cpu_seconds(), time.monotonic()
+        now, now_wall = self.cpu_seconds(), self.clock()
         if now is None or self.last is None:
             return self.requested
         (busy, own), (last_busy, last_own) = now, self.last
