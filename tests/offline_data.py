@@ -6,11 +6,14 @@ Observations [x, y, v] of a toy 2-D system; actions in asymmetric bounds low=[-1
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+REPO = Path(__file__).resolve().parents[1]
 LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
 
 
@@ -88,3 +91,20 @@ def write_minari(root: Path, dataset_id: str, eps: list[dict[str, np.ndarray]], 
         data_format="hdf5",
     )
     return root / dataset_id
+
+
+def fedora(cwd: Path, *arguments: str, timeout: int = 900) -> subprocess.CompletedProcess:
+    """``fedora ARGUMENTS`` in a subprocess run in ``cwd``, with a Minari datasets directory of its own."""
+    env = dict(
+        os.environ,
+        PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+        MINARI_DATASETS_PATH=str(cwd / "minari"),
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "fedora_server.cli", *arguments],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )

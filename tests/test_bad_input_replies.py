@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -30,7 +28,7 @@ from common.algorithm.packing import parameter_count
 from common.algorithm.report import METRIC_FIELDS, is_usable_name, wire_key
 from common.runs.server import FederatedServer
 from fedora_server.strategy import FedoraStrategy
-from tests.strategy_rounds import SPEC, NamedProxy, make_strategy, reply
+from tests.strategy_rounds import SPEC, NamedProxy, logged_messages, make_strategy, reply
 
 LENGTHS = (parameter_count(SPEC.actor()), parameter_count(SPEC.critic()))
 VECTORS = initial_vectors(SPEC, 1)
@@ -53,22 +51,6 @@ def with_tensors(sent: tuple[NamedProxy, FitRes], tensors: list[bytes]) -> tuple
     proxy, fit_res = sent
     fit_res.parameters = Parameters(tensors=tensors, tensor_type="numpy.ndarray")
     return proxy, fit_res
-
-
-@contextmanager
-def logged_messages() -> Iterator[list[str]]:
-    """Every message the strategy and the server log meanwhile (whatever their loggers' propagation)."""
-    messages: list[str] = []
-    handler = logging.Handler(logging.DEBUG)
-    handler.emit = lambda record: messages.append(record.getMessage())  # type: ignore[method-assign]
-    loggers = [logging.getLogger(name) for name in ("flwr", "fedora.server")]
-    for logger in loggers:
-        logger.addHandler(handler)
-    try:
-        yield messages
-    finally:
-        for logger in loggers:
-            logger.removeHandler(handler)
 
 
 def test_a_header_declaring_a_terabyte_drops_that_reply_not_the_round(tmp_path, caplog):

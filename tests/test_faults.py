@@ -109,7 +109,9 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
         group.stop_all()
     rows = metrics(run_dir)
     assert [int(r["round"]) for r in rows] == list(range(1, 6))
-    lost_rounds = [r for r in rows if "client-002" in r["dropped_clients"]]
+    # Lost: sampled and timed out (named in dropped_clients) or, once the SuperLink has deregistered its node,
+    # no longer sampled (its columns empty); either way the round goes on with the other two.
+    lost_rounds = [r for r in rows[1:] if "client-002" in r["dropped_clients"] or not r.get("local_decay/client-002")]
     assert lost_rounds, "the lost client must be visible in metrics.csv"
     assert all(int(r["clients_used"]) == 2 for r in lost_rounds)
     rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1 :] if r.get("local_decay/client-002")]

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -101,22 +98,6 @@ def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
     return path
 
 
-def fedora(cwd: Path, *arguments: str, timeout: int = 900) -> subprocess.CompletedProcess:
-    env = dict(
-        os.environ,
-        PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
-        MINARI_DATASETS_PATH=str(cwd / "minari"),
-    )
-    return subprocess.run(
-        [sys.executable, "-m", "fedora_server.cli", *arguments],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
 def only_run(runs: Path) -> Path:
     [run_dir] = list(runs.iterdir())
     return run_dir
@@ -126,7 +107,7 @@ def only_run(runs: Path) -> Path:
 def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simulator(tmp_path, processes):
     clients = three_clients(tmp_path)
     config = write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
-    result = fedora(tmp_path, "run", str(config), *(["--processes"] if processes else []))
+    result = data.fedora(tmp_path, "run", str(config), *(["--processes"] if processes else []))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     run_dir = only_run(tmp_path / "runs")
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -172,7 +153,7 @@ def test_offline_federation_evaluated_in_a_gymnasium_environment(tmp_path):
         eval_episodes=0,
         final_eval_episodes=1,
     )
-    result = fedora(tmp_path, "run", str(config))
+    result = data.fedora(tmp_path, "run", str(config))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     summary = json.loads((only_run(tmp_path / "runs") / "summary.json").read_text())
     assert np.isfinite(summary["final_return"]) and np.isfinite(summary["final_normalized_score"])

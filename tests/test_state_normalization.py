@@ -32,9 +32,8 @@ from common.tasks.base import rollout
 from fedora_client.fit import normalized
 from fedora_server.cli import main
 from tests import offline_data as data
-from tests.strategy_rounds import NamedProxy, make_strategy
-from tests.test_bad_input_replies import logged_messages
-from tests.test_offline_task import fedora
+from tests.offline_data import fedora
+from tests.strategy_rounds import NamedProxy, logged_messages, make_strategy
 
 LOW, HIGH = tuple(data.LOW.tolist()), tuple(data.HIGH.tolist())
 
