@@ -44,10 +44,11 @@ def equivalence_test() -> dict[str, object]:
         capture_output=True,
         text=True,
     )
+    summary = (result.stdout.strip().splitlines() or [""])[-1]
     return {
         "check": "cuda equivalence (tests/test_batched.py -k cuda)",
-        "passed": result.returncode == 0,
-        "summary": (result.stdout.strip().splitlines() or [""])[-1],
+        "passed": result.returncode == 0 and " passed" in summary,  # all skipped (no CUDA seen) is no pass
+        "summary": summary,
         "seconds": round(time.perf_counter() - started, 1),
     }
 
