@@ -34,7 +34,7 @@ from fedora_server.launch import (
 )
 
 REPO = Path(__file__).resolve().parent.parent
-DEADLINE_S = 240
+DEADLINE_S = 480
 
 
 def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
@@ -50,7 +50,7 @@ def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
             "batch_size=64",
             "eval_episodes=1",
             "final_eval_episodes=1",
-            "round_timeout_s=45",
+            "round_timeout_s=120",  # a tiny round takes seconds; under the suite's load its fits took over 45 s
             f"data_dir={tmp_path / 'data'}",
             f"output_dir={tmp_path / 'runs'}",
         ],
