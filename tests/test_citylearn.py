@@ -153,6 +153,7 @@ def test_a_tiny_citylearn_federation_runs_with_the_figures_every_task_writes(tmp
         "final_eval_episodes=1",
         "eval_every=1",
         "batch_size=64",
+        "engine=batched",  # the task's data, evaluation and figures; Flower's path is the end-to-end tests'
         f"output_dir={tmp_path / 'runs'}",
         f"data_dir={tmp_path / 'data'}",
     ]
