@@ -25,7 +25,7 @@ CANNOT_RUN = 77  # compose-smoke.sh: no Docker engine can run here
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("heavy")  # on one worker with the killed-SuperNode test (tests/test_faults.py)
+@pytest.mark.xdist_group("heavy")  # on one worker with tests/test_faults.py, never beside it
 def test_compose_smoke_builds_the_image_and_federates_through_a_supernode_crash():
     # Its own process group, so a timeout can stop the script and its children: the script then stops
     # its compose project and dockerd (by pid) before it exits.

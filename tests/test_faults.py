@@ -35,6 +35,9 @@ from fedora_server.launch import (
 
 REPO = Path(__file__).resolve().parent.parent
 DEADLINE_S = 480
+# One worker for these and the compose smoke test, never side by side: beside the Docker build the SuperNodes'
+# ClientApps lost their task tokens ("Runtime task-token authentication failed") and no client replied.
+pytestmark = pytest.mark.xdist_group("heavy")
 
 
 def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
@@ -71,9 +74,6 @@ def wait_until(condition, timeout_s: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-# Never beside the Docker build (same xdist group): under that load the SuperNodes' ClientApps missed their
-# heartbeats, lost their task tokens ("Runtime task-token authentication failed") and no client replied.
-@pytest.mark.xdist_group("heavy")
 def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     config = tiny_config(tmp_path, rounds=5)
     partition = ensure_partition(config, progress=lambda _: None)
