@@ -12,6 +12,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
@@ -108,3 +109,19 @@ def fedora(cwd: Path, *arguments: str, timeout: int = 900) -> subprocess.Complet
         text=True,
         timeout=timeout,
     )
+
+
+def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
+    """A tiny `task: offline` config over ``clients`` (name: dataset path), its runs beside it."""
+    values = {
+        "task": "offline",
+        "rounds": 2,
+        "local_epochs": 1,
+        "hidden_sizes": [16, 16],
+        "batch_size": 64,
+        "client_datasets": clients,
+        "output_dir": str(path.parent / "runs"),
+        **extra,
+    }
+    path.write_text(yaml.safe_dump(values))
+    return path

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
@@ -83,21 +82,6 @@ def three_clients(directory: Path) -> dict[str, str]:
     }
 
 
-def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
-    values = {
-        "task": "offline",
-        "rounds": 2,
-        "local_epochs": 1,
-        "hidden_sizes": [16, 16],
-        "batch_size": 64,
-        "client_datasets": clients,
-        "output_dir": str(path.parent / "runs"),
-        **extra,
-    }
-    path.write_text(yaml.safe_dump(values))
-    return path
-
-
 def only_run(runs: Path) -> Path:
     [run_dir] = list(runs.iterdir())
     return run_dir
@@ -106,7 +90,7 @@ def only_run(runs: Path) -> Path:
 @pytest.mark.parametrize("processes", [False, True], ids=["simulation", "processes"])
 def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simulator(tmp_path, processes):
     clients = three_clients(tmp_path)
-    config = write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
+    config = data.write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
     result = data.fedora(tmp_path, "run", str(config), *(["--processes"] if processes else []))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     run_dir = only_run(tmp_path / "runs")
@@ -142,7 +126,7 @@ def test_offline_federation_evaluated_in_a_gymnasium_environment(tmp_path):
         observation = env.reset()[0] if terminated or truncated else next_observation
     np.savez(tmp_path / "pendulum.npz", **{k: np.asarray(v, dtype=np.float32) for k, v in columns.items()})
     clients = {"a": str(tmp_path / "pendulum.npz")}
-    config = write_config(
+    config = data.write_config(
         tmp_path / "own.yaml",
         clients,
         observation_dim=3,
@@ -189,7 +173,7 @@ def bad_case(tmp_path: Path, case: str) -> tuple[dict[str, str], str]:
 @pytest.mark.parametrize("case", ["nan", "missing-field", "spaces", "actions-outside-bounds"])
 def test_a_bad_client_file_fails_before_training_with_one_line(tmp_path, capsys, monkeypatch, case):
     clients, named = bad_case(tmp_path, case)
-    config = write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
+    config = data.write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
     monkeypatch.chdir(tmp_path)
     assert main(["run", str(config)]) == 2
     error = capsys.readouterr().err.strip()

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 from flwr.common import Code, GetPropertiesRes, Status, ndarrays_to_parameters
 from flwr.server import SimpleClientManager
 from hypothesis import given, settings
@@ -53,21 +52,8 @@ def client_files(directory: Path) -> dict[str, str]:
 
 
 def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
-    values = {
-        "task": "offline",
-        "rounds": 2,
-        "local_epochs": 1,
-        "hidden_sizes": [16, 16],
-        "batch_size": 64,
-        "client_datasets": clients,
-        "action_low": list(LOW),
-        "action_high": list(HIGH),
-        "output_dir": str(path.parent / "runs"),
-        "state_normalization": "federated",
-        **extra,
-    }
-    path.write_text(yaml.safe_dump(values))
-    return path
+    bounds = {"action_low": list(LOW), "action_high": list(HIGH), "state_normalization": "federated"}
+    return data.write_config(path, clients, **{**bounds, **extra})
 
 
 def pooled_from_files(clients: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
