@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -92,3 +93,41 @@ def test_installed_package_finds_the_committed_behaviour_policies(installed, tmp
     process = run(installed, tmp_path, "behaviours", "hopper", "--episodes", "1")
     assert process.returncode == 0, process.stderr[-3000:]
     assert "hopper         expert" in process.stdout and "hopper         medium" in process.stdout
+
+
+def walkthrough_blocks() -> dict[str, list[tuple[str, str]]]:
+    """docs/own-data.md's fenced blocks, (language, text), by the heading of their section."""
+    sections: dict[str, list[tuple[str, str]]] = {}
+    heading = ""
+    for part in re.split(r"^(## .*)$", (REPO / "docs" / "own-data.md").read_text(), flags=re.M):
+        if part.startswith("## "):
+            heading = part[3:].strip()
+        else:
+            sections[heading] = re.findall(r"^```(\w+)\n(.*?)^```", part, flags=re.S | re.M)
+    return sections
+
+
+def test_the_own_data_walkthrough_runs_as_written(installed, tmp_path):
+    """docs/own-data.md from the installed package in an empty directory: its data script, its config, its
+    `--processes` federation and its numpy policy in the environment, each as the page shows it."""
+    blocks = walkthrough_blocks()
+    [(_, make_data)] = blocks["2. Write the datasets"]
+    [(_, config)] = blocks["3. The config"]
+    [(_, commands)] = blocks["4. A federation with `--processes`"]
+    [(_, act)] = blocks["6. The exported policy, with numpy alone"]
+    (tmp_path / "make_data.py").write_text(make_data)
+    (tmp_path / "own.yaml").write_text(config)
+    (tmp_path / "act.py").write_text(act)
+    python = str(installed / "bin" / "python")
+    listed = run(installed, tmp_path, "tasks")
+    assert listed.returncode == 0 and "offline" in listed.stdout, listed.stderr[-2000:]
+    made = subprocess.run([python, "make_data.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr[-3000:]
+    federation = commands.splitlines()[0].split("#")[0].split()  # fedora run own.yaml --processes
+    assert federation[0] == "fedora" and "--processes" in federation
+    process = run(installed, tmp_path, *federation[1:], timeout=900)
+    assert process.returncode == 0, process.stdout[-3000:] + process.stderr[-3000:]
+    assert "final federated policy over 2 episodes" in process.stdout
+    acted = subprocess.run([python, "act.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert acted.returncode == 0, acted.stderr[-3000:]
+    assert re.fullmatch(r"return \d+", acted.stdout.strip()), acted.stdout

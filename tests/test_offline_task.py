@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
 from common.runs.benchmark import synthetic_dataset
-from common.runs.config import ExperimentConfig, objective, resolve
+from common.runs.config import ConfigError, ExperimentConfig, load_config, objective, resolve
 from fedora_server.cli import main
 from tests import offline_data as data
 
@@ -180,3 +181,28 @@ def test_a_bad_client_file_fails_before_training_with_one_line(tmp_path, capsys,
     assert len(error.splitlines()) == 1 and named in error, error
     assert "bob.hdf5" in error
     assert not (tmp_path / "runs").exists()  # nothing written
+
+
+def test_a_reply_whose_size_differs_from_the_declared_one_is_dropped(tmp_path, monkeypatch):
+    """An operator's enrolment (declared_dataset_sizes) is the only |D_i| a task-offline server checks."""
+    clients = three_clients(tmp_path)  # 300 transitions each
+    config = data.write_config(
+        tmp_path / "own.yaml",
+        clients,
+        action_low=list(LOW),
+        action_high=list(HIGH),
+        engine="batched",
+        declared_dataset_sizes={"alice": 300, "carol": 301},  # bob undeclared: not checked
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    assert main(["run", str(config)]) == 0
+    with (only_run(tmp_path / "runs") / "metrics.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    assert [(row["clients_used"], row["dropped_clients"]) for row in rows] == [("2", "carol")] * 2
+
+
+@pytest.mark.parametrize("sizes", ["{alice: 0}", "{../x: 300}"])
+def test_declared_sizes_are_positive_and_named_like_clients(sizes):
+    with pytest.raises(ConfigError, match="declared_dataset_sizes"):
+        load_config(None, ["task=offline", f"declared_dataset_sizes={sizes}"])

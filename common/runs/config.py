@@ -53,7 +53,7 @@ class ConfigError(ValueError):
 @dataclass
 class ExperimentConfig:
     # --- experiment ---
-    name: str = "turtlebot-fedora"  # run name prefix and summary label
+    name: str = ""  # the summary's label; "" = TASK-ALGORITHM
     task: str = "turtlebot"  # a name in common.tasks.TASKS
     algorithm: str = "fedora"  # one of ALGORITHMS
     seed: int = 0
@@ -155,6 +155,8 @@ class ExperimentConfig:
     action_low: tuple[float, ...] = ()  # per-dimension bounds; () = from a Minari dataset's action space
     action_high: tuple[float, ...] = ()
     client_datasets: dict[str, str] = field(default_factory=dict)  # client name -> .npz, D4RL .hdf5 or Minari dir
+    # client name -> |D_i| an operator declares (an enrolment); a reply of another size is dropped. Empty: no check
+    declared_dataset_sizes: dict[str, int] = field(default_factory=dict)
     eval_env: str = ""  # a gymnasium id or module:Class for online evaluation; "" = not evaluated online
     eval_env_kwargs: dict[str, Any] = field(default_factory=dict)
     reference_returns: tuple[float, ...] = ()  # (random, expert) returns for a normalized score; () = none
@@ -368,7 +370,7 @@ def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfi
             f"{source}: field 'algorithm' = {config.algorithm!r}; expected one of {', '.join(ALGORITHMS)}"
         )
     preset = ALGORITHM_PRESETS[config.algorithm]
-    filled = {}
+    filled: dict[str, Any] = {} if config.name else {"name": f"{config.task}-{config.algorithm}"}
     for name, default in preset.items():
         if getattr(config, name) is None:
             filled[name] = getattr(config, default) if default == "fedprox_mu" else default
@@ -517,6 +519,11 @@ def _validate_offline(config: ExperimentConfig, require: typing.Callable[[bool, 
         "a mapping of client name (letters, digits, '-', '_') to a dataset path",
     )
     require(
+        all(NAME_PATTERN.fullmatch(name) and size > 0 for name, size in config.declared_dataset_sizes.items()),
+        "declared_dataset_sizes",
+        "a mapping of client name (letters, digits, '-', '_') to a positive number of transitions",
+    )
+    require(
         len(config.reference_returns) in (0, 2)
         and (not config.reference_returns or config.reference_returns[0] != config.reference_returns[1]),
         "reference_returns",
@@ -527,6 +534,7 @@ def _validate_offline(config: ExperimentConfig, require: typing.Callable[[bool, 
         "action_low",
         "action_high",
         "client_datasets",
+        "declared_dataset_sizes",
         "eval_env",
         "eval_env_kwargs",
         "reference_returns",

@@ -153,7 +153,8 @@ class RunRecorder:
     def progress_line(self, row: dict[str, Any]) -> str:
         parts = [f"round {row['round']:>3}/{self.config.rounds}"]
         if "server_return" in row:
-            parts.append(f"return {row['server_return']:9.2f}  score {row['normalized_score']:6.1f}")
+            score = row["normalized_score"]  # nan where the task has no reference returns
+            parts.append(f"return {row['server_return']:9.2f}" + ("" if math.isnan(score) else f"  score {score:6.1f}"))
             if self.reports_success:
                 parts.append(f"success {row['success_rate']:4.0%}  collision {row['collision_rate']:4.0%}")
         if "max_weight" in row:

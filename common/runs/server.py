@@ -121,7 +121,8 @@ class FederatedServer:
         normalization: StateNormalization | None = None,
     ) -> None:
         self.config, self.task, self.spec, self.recorder = config, task, spec, recorder
-        self.known_sizes = known_sizes or {}  # |D_i| the server knows (a partition on its host), by client name
+        # |D_i| the server knows, by client name: a partition on its host, or an operator's declared sizes
+        self.known_sizes = known_sizes or {}
         self.run_key = run_key(recorder.run_dir)
         self.actor_vector, self.critic_vector = actor_vector, critic_vector
         self.completed_rounds = completed_rounds  # rounds already done before a resume
@@ -157,7 +158,7 @@ class FederatedServer:
             reports_success=task.reports_success,
         )
         # task offline: |D_i| is checked only against sizes an operator declares, never read from the clients' data
-        known_sizes = {} if is_offline(config) else client_sizes_by_name(config)
+        known_sizes = dict(config.declared_dataset_sizes) if is_offline(config) else client_sizes_by_name(config)
         return cls(config, task, spec, recorder, actor_vector, critic_vector, completed, known_sizes, normalization)
 
     @property
@@ -210,7 +211,10 @@ class FederatedServer:
             return f"dataset size {report.dataset_size} is not positive"
         known = self.known_sizes.get(report.name)
         if known is not None and report.dataset_size != known:
-            return f"dataset size {report.dataset_size} differs from the {known} its partition records"
+            return (
+                f"dataset size {report.dataset_size} differs from the {known} the server knows for it "
+                "(its partition, or declared_dataset_sizes)"
+            )
         return None
 
     def aggregate(self, reports: list[ClientReport], failures: list[str], server_round: int = 0) -> AggregatedRound:

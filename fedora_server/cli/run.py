@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -212,10 +213,11 @@ def print_summary(config: ExperimentConfig, run_dir: Path, summary: dict[str, An
         print(f"{summary['evaluation']}; exported policy: {run_dir / 'policy.npz'}\nrun directory: {run_dir}")
         return 0
     policy = "federated policy" if config.federated else "policy"
+    score = summary["final_normalized_score"]
     print(
         f"final {policy} over {summary['final_eval_episodes']} episodes: return "
-        f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, normalized score "
-        f"{summary['final_normalized_score']:.1f}"
+        f"{summary['final_return']:.2f} ± {summary['final_return_std']:.2f}, "
+        + ("no normalized score (no reference returns)" if math.isnan(score) else f"normalized score {score:.1f}")
     )
     if run_task(config).reports_success:
         print(f"success rate {summary['final_success_rate']:.0%}, collision rate {summary['final_collision_rate']:.0%}")
