@@ -11,7 +11,7 @@ ARGS ?=
 # pytest.mark.xdist_group and stays on one.
 TEST_WORKERS ?= 2
 
-.PHONY: run test lint bench d3rlpy compose-smoke docker-lock
+.PHONY: run test test-fast lint bench d3rlpy compose-smoke docker-lock
 
 $(STAMP): pyproject.toml fedora_tools/d3rlpy-requirements.txt fedora_tools/citylearn-requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -38,6 +38,10 @@ test: $(STAMP)
 	$(VENV)/bin/mypy common
 	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS); status=$$?; \
 	if [ $$status -eq 5 ]; then echo "no tests were collected" >&2; exit 1; fi; exit $$status
+
+# The subset for iteration: everything but the tests marked slow (real federations, Docker, a fresh venv).
+test-fast: $(STAMP)
+	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not slow" $(ARGS)
 
 # Lint, formatting and types (settings in pyproject.toml), without the tests.
 lint: $(STAMP)

@@ -70,6 +70,7 @@ def test_a_bad_attack_is_one_error_naming_the_field(settings, message):
         load_config("pendulum", settings)
 
 
+@pytest.mark.slow
 def test_the_flower_client_sends_the_same_attack_as_the_batched_engine(tmp_path):
     attack = [
         "--set",

@@ -142,6 +142,7 @@ def test_the_data_key_names_citylearn_the_district_data_and_the_behaviour_files(
     assert (BEHAVIOURS_DIR / "expert.pt").is_file()
 
 
+@pytest.mark.slow
 def test_a_tiny_citylearn_federation_runs_with_the_figures_every_task_writes(tmp_path):
     sets = [
         "rounds=2",

@@ -14,6 +14,8 @@ import torch
 
 from tests.cli_runs import REPO, TINY, check_run_dir, run_fedora
 
+pytestmark = pytest.mark.slow  # real federations: the simulation, processes, resume
+
 
 def no_flower_process_left(run_dir: Path, grace_s: float = 10.0) -> None:
     """Nothing this run started may outlive it: no process whose FLWR_HOME is this run's, once ``grace_s``

@@ -210,6 +210,7 @@ def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
     file, out = write(tmp_path / "tiny.yaml", TINY), tmp_path / "out"
@@ -268,6 +269,7 @@ def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make
         )
 
 
+@pytest.mark.slow
 def test_an_experiment_can_run_its_cells_through_flower(tmp_path):
     env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
     file = write(

@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parent.parent
 DEADLINE_S = 480
 # One worker for these and the compose smoke test, never side by side: beside the Docker build the SuperNodes'
 # ClientApps lost their task tokens ("Runtime task-token authentication failed") and no client replied.
-pytestmark = pytest.mark.xdist_group("heavy")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("heavy")]
 
 
 def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.xdist_group("test_install")  # one pytest worker: its tests share the installed venv
+# one pytest worker: its tests share the installed venv
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_install")]
 
 REPO = Path(__file__).resolve().parent.parent
 TORCH = os.environ.get("TORCH", "torch==2.13.0")  # as the Makefile: an open range pulls a CUDA build

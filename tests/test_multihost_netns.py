@@ -54,6 +54,7 @@ _unavailable = namespaces_unavailable() or (
     else "openssl and ssh-keygen are needed by deploy/make-certs.sh"
 )
 pytestmark = [
+    pytest.mark.slow,
     pytest.mark.skipif(_unavailable is not None, reason=f"multi-host test skipped: {_unavailable}"),
     pytest.mark.xdist_group("netns"),  # one pytest worker: both tests use the same namespaces and subnet
 ]

@@ -88,6 +88,7 @@ def only_run(runs: Path) -> Path:
     return run_dir
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("processes", [False, True], ids=["simulation", "processes"])
 def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simulator(tmp_path, processes):
     clients = three_clients(tmp_path)
@@ -110,6 +111,7 @@ def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simul
     assert (actions >= data.LOW).all() and (actions <= data.HIGH).all()
 
 
+@pytest.mark.slow
 def test_offline_federation_evaluated_in_a_gymnasium_environment(tmp_path):
     import gymnasium as gym
 

@@ -130,6 +130,7 @@ def test_a_bad_dp_setting_is_one_error_naming_the_field(settings, message):
 DP = {"dp": "fixed", "weighting": "uniform", "dp_noise_multiplier": 0.5, "dp_clipping_norm": 0.05}
 
 
+@pytest.mark.slow
 def test_dp_end_to_end_on_the_batched_engine_bounds_each_round_and_reports_epsilon(tmp_path):
     plain = start(tiny_config(tmp_path, weighting="uniform"), tmp_path / "plain")
     clipped = start(
@@ -161,6 +162,7 @@ def test_dp_end_to_end_on_the_batched_engine_bounds_each_round_and_reports_epsil
     assert np.linalg.norm(unclipped["actor"].numpy() - first_actor) > 3 * 0.002  # so the bound above is clipping's
 
 
+@pytest.mark.slow
 def test_dp_runs_through_flowers_simulation_as_on_the_batched_engine(tmp_path):
     # The noise is added on the server's side of a round (common/runs/server.py), which a simulation and a
     # deployment (--processes, SuperNodes) share: what differs is only how the replies arrive.

@@ -185,6 +185,7 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
     check_recorded(run_dir, clients)
 
 
+@pytest.mark.slow
 def test_flower_simulation_pools_the_clients_moments_before_round_1(tmp_path):
     clients = client_files(tmp_path / "owners")
     config = write_config(tmp_path / "own.yaml", clients, state_normalization="none", rounds=1)

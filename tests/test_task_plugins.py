@@ -10,6 +10,8 @@ import sysconfig
 import textwrap
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 PLUGIN = """
@@ -42,6 +44,7 @@ SWING = Swing("swing", "Pendulum-v1", ("random", "noisy"), expert_level="noisy",
 """
 
 
+@pytest.mark.slow
 def test_a_plugin_package_registers_a_task_that_fedora_lists_and_runs(tmp_path):
     package = tmp_path / "swing-plugin"
     (package / "swing_plugin").mkdir(parents=True)

@@ -15,6 +15,7 @@ from common.runs.engine import BatchedRun, run_batched_federation, run_batched_f
 from tests.batched_runs import assert_same_numbers, metrics, start, tiny_config
 
 
+@pytest.mark.slow
 def test_three_runs_trained_together_equal_each_run_alone(tmp_path):
     configs = [
         tiny_config(tmp_path, seed=0),
@@ -37,6 +38,7 @@ def test_three_runs_trained_together_equal_each_run_alone(tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_a_group_resumes_each_run_from_its_own_checkpoint(tmp_path):
     configs = [tiny_config(tmp_path, seed=0), tiny_config(tmp_path, seed=1)]
     reference = [start(config, tmp_path / f"whole-{i}") for i, config in enumerate(configs)]
@@ -69,6 +71,7 @@ grid: {algorithm: [fedora, fed-a], seed: [0, 1]}
 """
 
 
+@pytest.mark.slow
 def test_an_experiment_trains_each_cells_seeds_together_with_the_numbers_of_one_after_another(tmp_path):
     file = tmp_path / "together.yaml"
     file.write_text(EXPERIMENT)
