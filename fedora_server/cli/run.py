@@ -159,7 +159,7 @@ def execute_run(
         elif config.engine == "batched":
             run_batched_federation(config, run_dir, partition, progress=console.line)
         else:
-            status = run_federation(config, run_dir, config_file, partition, processes, timeout, console.line)
+            status = run_federation_patiently(config, run_dir, config_file, partition, processes, timeout, console)
             if not (run_dir / "summary.json").is_file():
                 print(
                     f"fedora: the federation failed (flwr run exit status {status}); logs in {run_dir / 'logs'}",
@@ -169,6 +169,41 @@ def execute_run(
     finally:
         console.close()
     return 0
+
+
+# Ray gives a new local instance's raylet a fixed 30 s to register (ray/_private/node.py); on a small machine
+# whose cores are busy it can take longer, and Flower's simulation then fails before round 1.
+RAY_START_TIMEOUT = "The current node timed out during startup"
+RAY_START_ATTEMPTS = 3
+
+
+def run_federation_patiently(
+    config: ExperimentConfig,
+    run_dir: Path,
+    config_file: Path,
+    partition: Path,
+    processes: bool,
+    timeout: float,
+    console: RunConsole,
+) -> int:
+    """:func:`run_federation`, started again (from the run's checkpoint) when Ray's local start timed out."""
+    for attempt in range(1, RAY_START_ATTEMPTS + 1):
+        ray_timed_out = False
+
+        def line(text: str) -> None:
+            nonlocal ray_timed_out
+            ray_timed_out = ray_timed_out or RAY_START_TIMEOUT in text
+            console.line(text)
+
+        status = run_federation(config, run_dir, config_file, partition, processes, timeout, line)
+        if (run_dir / "summary.json").is_file() or not ray_timed_out or attempt == RAY_START_ATTEMPTS:
+            return status
+        print(
+            f"fedora: Ray's local start timed out (its raylet gets 30 s; the cores are busy); starting the "
+            f"federation again from its last checkpoint (attempt {attempt + 1} of {RAY_START_ATTEMPTS})",
+            file=sys.stderr,
+        )
+    return status
 
 
 def run_d3rlpy(config: ExperimentConfig, run_dir: Path, partition: Path, console: RunConsole) -> None:
