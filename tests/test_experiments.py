@@ -19,7 +19,17 @@ from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.transitions import TransitionDataset
 from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_yaml
 from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, plan_runs, run_state
-from common.runs.results import README_BLOCK, iqm_interval, readme_block, results_table, stats
+from common.runs.results import (
+    INTERVAL_NOTE,
+    README_BLOCK,
+    FinishedRun,
+    cell_result,
+    iqm_interval,
+    markdown,
+    readme_block,
+    results_table,
+    stats,
+)
 
 FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
@@ -189,6 +199,39 @@ def test_scores_over_seeds_and_their_iqm_interval():
     interval = iqm_interval([10.0, 20.0, 30.0, 100.0])
     assert interval["iqm"] == pytest.approx(25.0)  # the middle half: 20 and 30
     assert interval["low"] <= interval["iqm"] <= interval["high"]
+
+
+def finished_runs(scores: list[float], references: dict[str, float]) -> list[FinishedRun]:
+    return [
+        FinishedRun(
+            Path(f"run{seed}"),
+            {"seed": seed, "algorithm": "fedora", "task": "hopper"},
+            {"final_normalized_score": score, "reference_returns": references, "rounds": 2},
+            [{"round": 2, "normalized_score": score, "round_wall_s": 1.0}],
+        )
+        for seed, score in enumerate(scores)
+    ]
+
+
+def test_an_interval_needs_three_seeds_and_the_report_names_the_references():
+    references = {"random": 15.2, "expert": 3078.7}
+    two = cell_result("two", finished_runs([60.0, 80.0], references))
+    three = cell_result("three", finished_runs([60.0, 70.0, 80.0], references))
+    assert two["final_normalized_score_iqm"] == {"iqm": 70.0}  # no [min, max] passed off as an interval
+    assert {"low", "high"} <= set(three["final_normalized_score_iqm"])
+    table = results_table([two, three])
+    assert "| 70.0 |" in table and "70.0 [" in table and INTERVAL_NOTE in table
+    assert INTERVAL_NOTE not in results_table([three])
+    report = markdown({"title": "t", "command": "c", "made": "now", "cells": [two, three]}, [])
+    assert "- hopper: normalized score 0 = return 15.2, 100 = return 3078.7" in report
+
+
+def test_a_cell_of_runs_normalized_by_different_references_warns():
+    runs = finished_runs([60.0], {"random": 1.0, "expert": 2.0}) + finished_runs([70.0], {"random": 1.0, "expert": 3.0})
+    runs[1].config["seed"] = 1
+    warnings: list[str] = []
+    cell_result("mixed", runs, warnings.append)
+    assert any("different reference returns" in line for line in warnings)
 
 
 # --- a real grid, end to end through the CLI ---

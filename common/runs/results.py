@@ -36,6 +36,12 @@ from common.tasks.base import ALGORITHM_COLOURS, LEVEL_COLOURS
 # Fields that differ between the seeds of one cell, or only say where a run lives.
 PER_RUN_FIELDS = ("seed", "output_dir", "data_dir", "partition_dir")
 BOOTSTRAP_REPS = 2000
+# Fewer seeds give no interval: with 2 the stratified bootstrap's 95% interval is just [min, max] of the two.
+MIN_INTERVAL_SEEDS = 3
+INTERVAL_NOTE = (
+    f"An IQM's 95% interval is printed only for {MIN_INTERVAL_SEEDS} seeds or more: with 2, the stratified "
+    "bootstrap returns just the two values, [min, max]."
+)
 Warn = Callable[[str], None]
 
 
@@ -180,7 +186,14 @@ def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr)
         if not run.curve():
             warn(f"{run.run_dir}: metrics.csv holds no evaluated round, so its best score is unknown (null)")
     result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan) for run in finished})
-    result["final_normalized_score_iqm"] = iqm_interval([run.summary["final_normalized_score"] for run in finished])
+    finals = [run.summary["final_normalized_score"] for run in finished]
+    result["final_normalized_score_iqm"] = (
+        iqm_interval(finals) if len(finals) >= MIN_INTERVAL_SEEDS else {"iqm": float(np.mean(finals))}
+    )
+    references = {json.dumps(run.summary.get("reference_returns"), sort_keys=True) for run in finished}
+    if len(references) > 1:
+        warn(f"cell {name}: its runs were normalized by different reference returns ({', '.join(references)})")
+    result["reference_returns"] = finished[0].summary.get("reference_returns")
     if all(run.summary.get("reports_success") for run in finished):
         result["final_success_rate"] = stats({run.seed: float(run.summary["final_success_rate"]) for run in finished})
     levels = sorted(
@@ -303,6 +316,10 @@ def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
     if results.get("note"):
         lines += [results["note"], ""]
     lines += [results_table(results["cells"]), ""]
+    references = references_lines(results["cells"])
+    if references:
+        lines += ["The reference returns the runs were normalized by (docs/tasks.md names the behaviours):"]
+        lines += ["", *references, ""]
     lines += [f"![{name}]({name})" for name in figures]
     return "\n".join(lines) + "\n"
 
@@ -318,14 +335,13 @@ def results_table(cells: list[dict[str, Any]]) -> str:
         if "final_normalized_score" not in cell:
             rows.append([cell["name"], "0 finished", "", "", "", ""] + ([""] if success else []) + [""])
             continue
-        iqm = cell["final_normalized_score_iqm"]
         row = [
             cell["name"],
             _seeds(cell),
             str(cell["rounds"]),
             _pm(cell["final_normalized_score"]),
             _pm(cell["best_normalized_score"]),
-            f"{iqm['iqm']:.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]",
+            _iqm(cell),
         ]
         row += (
             [_pm(cell["final_success_rate"], percent=True) if "final_success_rate" in cell else ""] if success else []
@@ -345,7 +361,34 @@ def results_table(cells: list[dict[str, Any]]) -> str:
                 + ([""] if success else [])
                 + [""]
             )
-    return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+    table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+    few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
+    return table + (f"\n\n{INTERVAL_NOTE}" if few_seeds else "")
+
+
+def _iqm(cell: dict[str, Any]) -> str:
+    """The IQM, with its interval only where there are seeds enough for one (older results.json hold one)."""
+    iqm = cell["final_normalized_score_iqm"]
+    if len(cell["seeds"]) < MIN_INTERVAL_SEEDS or iqm.get("low") is None:
+        return f"{iqm['iqm']:.1f}"
+    return f"{iqm['iqm']:.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]"
+
+
+def references_lines(cells: list[dict[str, Any]]) -> list[str]:
+    """Per task, the behaviour returns its scores are normalized by (0 = random, 100 = expert)."""
+    by_task: dict[str, dict[str, Any]] = {}
+    for cell in cells:
+        if cell.get("reference_returns"):
+            by_task.setdefault(str(cell["task"]), cell["reference_returns"])
+    return [
+        f"- {task}: normalized score 0 = return {_number(refs.get('random'))}, "
+        f"100 = return {_number(refs.get('expert'))}"
+        for task, refs in by_task.items()
+    ]
+
+
+def _number(value: Any) -> str:
+    return f"{value:.1f}" if isinstance(value, float | int) else "none"
 
 
 README_BLOCK = re.compile(r"(<!-- fedora report: (?P<dir>\S+) -->\n)(?P<body>.*?)(<!-- /fedora report -->)", re.S)
