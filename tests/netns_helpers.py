@@ -125,6 +125,11 @@ class Network:
     def exec_prefix(self, host: str) -> list[str]:
         return ["ip", "netns", "exec", self.namespace(host)]
 
+    def kill_host(self, host: str) -> None:
+        """SIGKILL every process on ``host``: the machine dying, as the other hosts see it."""
+        for pid in _namespace_pids(self.namespace(host)):
+            _signal(pid, signal.SIGKILL)
+
     def delete(self) -> None:
         """Delete every namespace this network made (their veth pairs go with them)."""
         for name in reversed(self.made):

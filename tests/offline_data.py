@@ -12,7 +12,15 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import torch
 import yaml
+
+from common.algorithm.packing import unpack_into
+from common.data.formats import load_source
+from common.data.normalization import STD_EPSILON
+from common.runs.config import load_config
+from common.runs.recorder import checkpoint_normalization, numpy_policy
+from common.runs.server import FederatedServer
 
 REPO = Path(__file__).resolve().parents[1]
 LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
@@ -125,3 +133,34 @@ def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
     }
     path.write_text(yaml.safe_dump(values))
     return path
+
+
+def pooled_from_files(clients: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
+    """What TD3-BC computes on the pooled data: numpy's mean and std over every client's observations, + 1e-3."""
+    observations = np.concatenate([load_source(path).observations for path in clients.values()]).astype(np.float64)
+    return observations.mean(axis=0), observations.std(axis=0) + STD_EPSILON
+
+
+def check_recorded(run_dir: Path, clients: dict[str, str]) -> None:
+    """policy.npz and the checkpoint hold the pooled data's mean and std; the numpy loader's action on raw s is
+    the torch actor's on (s - mean) / std."""
+    mean, std = pooled_from_files(clients)
+    exported = np.load(run_dir / "policy.npz")
+    np.testing.assert_allclose(exported["observation_mean"], mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(exported["observation_std"], std, rtol=1e-9, atol=1e-9)
+    checkpointed = checkpoint_normalization(run_dir / "checkpoints" / "latest.pt")
+    assert checkpointed is not None
+    np.testing.assert_array_equal(checkpointed.mean, exported["observation_mean"])
+    np.testing.assert_array_equal(checkpointed.std, exported["observation_std"])
+
+    config = load_config(run_dir / "config.yaml")
+    server = FederatedServer.start(config, run_dir)  # resumes from the checkpoint: no client is asked again
+    assert server.normalization is not None and not server.wants_observation_moments
+    np.testing.assert_array_equal(server.normalization.mean, checkpointed.mean)
+    actor = server.spec.actor()
+    unpack_into(actor, server.actor_vector)
+    raw = np.concatenate([load_source(path).observations[:50] for path in clients.values()])
+    with torch.no_grad():
+        expected = actor(torch.as_tensor(((raw - mean) / std).astype(np.float32))).numpy()
+    np.testing.assert_allclose(numpy_policy(run_dir / "policy.npz")(raw), expected, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(expected, actor(torch.as_tensor(raw)).detach().numpy(), atol=1e-3)  # it matters

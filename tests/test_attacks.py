@@ -1,19 +1,16 @@
-"""Attack simulation: what each attacker sends, deterministic per seed, and the same on the Flower client as on
-the batched engine."""
+"""Attack simulation: what each attacker sends, deterministic per seed (the same through Flower's simulation as
+on the batched engine: tests/test_privacy.py, whose Flower run holds an attacker and DP)."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.runs.attacks import attacked_update, poisoned_vector
 from common.runs.config import ConfigError, load_config
-from tests.cli_runs import check_run_dir, run_fedora
 
 FEDERATED = np.linspace(-1, 1, 8).astype(np.float32)
 TRAINED = FEDERATED + np.arange(8, dtype=np.float32) / 10
@@ -68,29 +65,3 @@ def test_honest_clients_send_what_they_trained_and_an_inflated_j_goes_with_any_a
 def test_a_bad_attack_is_one_error_naming_the_field(settings, message):
     with pytest.raises(ConfigError, match=message):
         load_config("pendulum", settings)
-
-
-@pytest.mark.slow
-def test_the_flower_client_sends_the_same_attack_as_the_batched_engine(tmp_path):
-    attack = [
-        "--set",
-        "rounds=1",
-        "--set",
-        "attack=sign-flip",
-        "--set",
-        "attack_clients=[0]",
-        "--set",
-        "attack_policy_value=50",
-        "--set",
-        "robust_aggregation=norm-clip",
-    ]
-    vectors = []
-    for engine in ("flower", "batched"):
-        _, run_dir = run_fedora(tmp_path / engine, *attack, "--set", f"engine={engine}")
-        check_run_dir(run_dir, rounds=1)
-        (row,) = csv.DictReader((run_dir / "metrics.csv").open())
-        assert float(row["policy_value/client-000"]) == 50.0  # the attacker's inflated J_i reached the server
-        assert float(row["policy_value/client-001"]) != 50.0
-        vectors.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
-    for name in ("actor", "critic"):  # the same attack through Flower as on the batched engine (the math: above)
-        assert (vectors[0][name] - vectors[1][name]).abs().max() <= 1e-5, name

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from common.runs.config import ENGINES
 from tests.cli_runs import REPO, TINY, check_run_dir, run_fedora
 
 pytestmark = pytest.mark.slow  # real federations: the simulation, processes, resume
@@ -37,9 +38,18 @@ def holds(environ: Path, marker: bytes) -> bool:
         return False
 
 
-def test_simulation_runtime_runs_a_tiny_federation(tmp_path):
-    algorithm = "fedora"
-    process, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}")
+@pytest.fixture(scope="module")
+def flower_and_batched(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, Path]]:
+    """One tiny run through Flower's simulation and the same run on the batched engine: Flower's runs are a
+    minute and a half of start-up each on 2 cores, so the tests below share this pair."""
+    tmp_path = tmp_path_factory.mktemp("flower-and-batched")
+    longer = ["--set", "local_epochs=5"]
+    return {engine: run_fedora(tmp_path / engine, *longer, "--set", f"engine={engine}") for engine in ENGINES}
+
+
+@pytest.mark.xdist_group("flower-and-batched")  # one worker runs the pair once for both tests
+def test_simulation_runtime_runs_a_tiny_federation(flower_and_batched):
+    process, run_dir = flower_and_batched["flower"]
     summary = check_run_dir(run_dir, rounds=2)
     assert "round   2/2" in process.stdout and "normalized score" in process.stdout
     assert str(run_dir) in process.stdout.splitlines()[-1]
@@ -50,8 +60,23 @@ def test_simulation_runtime_runs_a_tiny_federation(tmp_path):
         line for line in process.stdout.splitlines() if line.startswith("round   2/2")
     ]
     assert "configure_fit" in (run_dir / "logs" / "flower.log").read_text()
-    assert summary["algorithm"] == algorithm
+    assert summary["algorithm"] == "fedora"
     no_flower_process_left(run_dir)
+
+
+@pytest.mark.xdist_group("flower-and-batched")
+def test_the_batched_engine_ends_each_round_with_the_flower_simulations_model(flower_and_batched):
+    (_, flower_dir), (_, batched_dir) = flower_and_batched["flower"], flower_and_batched["batched"]
+    check_run_dir(batched_dir, rounds=2)
+    flower, batched = (torch.load(d / "checkpoints/latest.pt", weights_only=True) for d in (flower_dir, batched_dir))
+    for name in ("actor", "critic"):
+        assert (flower[name] - batched[name]).abs().max() <= 1e-5, name
+    assert flower["actor_fingerprint"] == batched["actor_fingerprint"]
+    columns = ("actor_weight/client-000", "policy_value/client-000", "local_decay/client-001")
+    tables = [list(csv.DictReader((d / "metrics.csv").open())) for d in (flower_dir, batched_dir)]
+    for flower_row, batched_row in zip(*tables, strict=True):  # the weights, J_i and decay of both rounds
+        for column in columns:
+            assert float(flower_row[column]) == pytest.approx(float(batched_row[column]), rel=1e-5), column
 
 
 def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
@@ -67,28 +92,17 @@ def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
 
 
 def test_a_seed_samples_the_same_clients_every_time(tmp_path):
-    # HDAFL here (the last layer of each actor stays local) keeps the second algorithm's Flower path covered
+    # the sampling is the server's, which both engines share (tests/test_scale.py holds Flower's sampled clients
+    # equal to the batched engine's); HDAFL here, as in test_flwr_run_takes_experiment_fields_as_run_config_keys
     partial = ["--set", "client_mix={expert: 3, random: 3}", "--set", "clients_per_round=3", "--set", "rounds=3"]
-    runs = [run_fedora(tmp_path / name, *partial, "--set", "algorithm=hdafl")[1] for name in ("first", "second")]
+    partial += ["--set", "algorithm=hdafl", "--set", "engine=batched"]
+    runs = [run_fedora(tmp_path / name, *partial)[1] for name in ("first", "second")]
     tables = []
     for run_dir in runs:
         rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
         tables.append([{k: v for k, v in row.items() if k not in ("round_wall_s", "elapsed_s")} for row in rows])
     assert all(int(row["clients_used"]) == 3 for row in tables[0])
     assert tables[0] == tables[1]
-
-
-def test_the_batched_engine_ends_round_one_with_the_flower_simulations_model(tmp_path):
-    longer = ["--set", "rounds=1", "--set", "local_epochs=5"]
-    vectors = []
-    for engine in ("flower", "batched"):
-        _, run_dir = run_fedora(tmp_path / engine, *longer, "--set", f"engine={engine}")
-        check_run_dir(run_dir, rounds=1)
-        vectors.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
-    flower, batched = vectors
-    for name in ("actor", "critic"):
-        assert (flower[name] - batched[name]).abs().max() <= 1e-5, name
-    assert flower["actor_fingerprint"] == batched["actor_fingerprint"]
 
 
 def test_a_resumed_batched_run_continues_every_client_exactly(tmp_path):
@@ -152,6 +166,8 @@ def test_hopper_config_runs_a_federation_on_the_committed_policies_data(tmp_path
         "client_mix={expert: 1, medium: 1}",
         "--set",
         "eval_every=1",
+        "--set",
+        "engine=batched",  # the task's data and evaluation; Flower's path is the tests' above
     )
     summary = check_run_dir(run_dir, rounds=1)
     assert summary["task"] == "hopper" and "normalized score" in process.stdout
@@ -177,6 +193,7 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
     flwr_home = tmp_path / ".flwr"
     keys = {
         "task": "'pendulum'",
+        "algorithm": "'hdafl'",  # the second algorithm's Flower path (the last layer of each actor stays local)
         "rounds": "2",
         "local-epochs": "1",
         "transitions-per-client": "300",
@@ -215,6 +232,7 @@ def test_flwr_run_takes_experiment_fields_as_run_config_keys(tmp_path):
             (summary_file,) = (tmp_path / "runs").glob("*/summary.json")
             summary = json.loads(summary_file.read_text())
             assert summary["rounds"] == 2 and summary["task"] == "pendulum" and summary["status"] == "finished"
+            assert summary["algorithm"] == "hdafl"
             check_run_dir(summary_file.parent, rounds=2)
     finally:
         group.stop_all()

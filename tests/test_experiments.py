@@ -30,6 +30,7 @@ from common.runs.results import (
     results_table,
     stats,
 )
+from fedora_server.cli import main
 
 FINITE = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
@@ -328,3 +329,19 @@ def test_an_experiment_can_run_its_cells_through_flower(tmp_path):
     run_dir = tmp_path / "out" / "runs" / "fedora__seed3"
     assert json.loads((run_dir / "summary.json").read_text())["status"] == "finished"
     assert (run_dir / "logs" / "flower.log").stat().st_size > 0  # Flower's simulation ran it
+
+
+@pytest.mark.parametrize(
+    ("extra", "named"),
+    [
+        (["--set", "engine=flower"], "has engine flower; a grid on Ray trains on the batched engine"),
+        (["--set", "engine=batched", "--processes"], "--ray and --processes"),
+    ],
+)
+def test_a_grid_on_ray_refuses_flowers_engine_before_it_connects(tmp_path, capsys, extra, named):
+    file = write(tmp_path / "tiny.yaml", TINY.replace("[fedora-rc, td3bc-rb, individual, cql, iql]", "[fedora]"))
+    arguments = ["experiment", str(file), "--out", str(tmp_path / "out"), "--ray", "127.0.0.1:9", *extra]
+    assert main(arguments) == 2  # 127.0.0.1:9 (discard) answers no Ray: the refusal came first
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and named in error, error
+    assert not (tmp_path / "out" / "runs").exists()

@@ -191,8 +191,9 @@ def a_long_federation(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Path]]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGKILL], ids=["SIGHUP", "SIGKILL"])
-def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
+def test_the_superlink_speaks_only_tls_and_every_process_stops_when_fedora_dies(tmp_path, sig):
     with a_long_federation(tmp_path) as (fedora, run_dir):
+        speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path, run_dir)
         marker = f"FLWR_HOME={run_dir / '.flwr'}".encode() + b"\0"
         assert len(marked_processes(marker)) >= 3  # SuperLink, flwr run, the simulation and Ray's
         os.kill(fedora.pid, sig)
@@ -200,25 +201,25 @@ def test_every_process_of_a_run_stops_when_fedora_dies(tmp_path, sig):
         wait_until(lambda: not marked_processes(marker), 60, "every process of the run to stop")
 
 
-def test_the_local_superlink_speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path):
-    with a_long_federation(tmp_path) as (_, run_dir):
-        tls = run_dir / ".flwr" / "tls"
-        assert tls.stat().st_mode & 0o777 == 0o700
-        assert all(path.stat().st_mode & 0o777 == 0o600 for path in tls.iterdir())
-        address = tomllib.loads((run_dir / ".flwr" / "config.toml").read_text())["superlink"]["fedora"]["address"]
+def speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path: Path, run_dir: Path) -> None:
+    """The local SuperLink of a running federation: `flwr ls` without its CA is refused, with it answered."""
+    tls = run_dir / ".flwr" / "tls"
+    assert tls.stat().st_mode & 0o777 == 0o700
+    assert all(path.stat().st_mode & 0o777 == 0o600 for path in tls.iterdir())
+    address = tomllib.loads((run_dir / ".flwr" / "config.toml").read_text())["superlink"]["fedora"]["address"]
 
-        def list_runs(home: Path, connection: str) -> subprocess.CompletedProcess:
-            home.mkdir()
-            (home / "config.toml").write_text(
-                f'[superlink]\ndefault = "probe"\n\n[superlink.probe]\naddress = "{address}"\n{connection}\n'
-            )
-            return subprocess.run(
-                [str(Path(sys.executable).parent / "flwr"), "ls"],
-                capture_output=True,
-                text=True,
-                timeout=60,
-                env=dict(os.environ, FLWR_HOME=str(home)),
-            )
+    def list_runs(home: Path, connection: str) -> subprocess.CompletedProcess:
+        home.mkdir()
+        (home / "config.toml").write_text(
+            f'[superlink]\ndefault = "probe"\n\n[superlink.probe]\naddress = "{address}"\n{connection}\n'
+        )
+        return subprocess.run(
+            [str(Path(sys.executable).parent / "flwr"), "ls"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=dict(os.environ, FLWR_HOME=str(home)),
+        )
 
-        assert list_runs(tmp_path / "insecure", "insecure = true").returncode != 0
-        assert list_runs(tmp_path / "with-ca", f'root-certificates = "{tls / "ca.crt"}"').returncode == 0
+    assert list_runs(tmp_path / "insecure", "insecure = true").returncode != 0
+    assert list_runs(tmp_path / "with-ca", f'root-certificates = "{tls / "ca.crt"}"').returncode == 0

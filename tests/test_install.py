@@ -82,6 +82,8 @@ def test_installed_package_runs_a_federation_from_an_empty_directory(installed, 
         "eval_episodes=1",
         "--set",
         "final_eval_episodes=1",
+        "--set",
+        "engine=batched",  # the built-in task's data from the package; its Flower apps: the walkthrough's run
     )
     assert process.returncode == 0, process.stdout[-3000:] + process.stderr[-3000:]
     (run_dir,) = (tmp_path / "runs").iterdir()

@@ -12,6 +12,7 @@ import torch
 
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
+from common.data.formats import load_source
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ConfigError, ExperimentConfig, load_config, objective, resolve
 from fedora_server.cli import main
@@ -92,7 +93,8 @@ def only_run(runs: Path) -> Path:
 @pytest.mark.parametrize("processes", [False, True], ids=["simulation", "processes"])
 def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simulator(tmp_path, processes):
     clients = three_clients(tmp_path)
-    config = data.write_config(tmp_path / "own.yaml", clients, action_low=list(LOW), action_high=list(HIGH))
+    bounds = {"action_low": list(LOW), "action_high": list(HIGH)}
+    config = data.write_config(tmp_path / "own.yaml", clients, **bounds, state_normalization="federated")
     result = data.fedora(tmp_path, "run", str(config), *(["--processes"] if processes else []))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     run_dir = only_run(tmp_path / "runs")
@@ -109,6 +111,11 @@ def test_offline_federation_of_three_formats_with_asymmetric_bounds_and_no_simul
         assert not any(str(Path(path).parent) in text for path in clients.values()), server_file
     actions = numpy_act(run_dir / "policy.npz", np.random.default_rng(0).normal(size=(5000, 3)) * 20)
     assert (actions >= data.LOW).all() and (actions <= data.HIGH).all()
+    # the clients' moments pooled before round 1, each file in its format; every fit used them
+    count = sum(len(load_source(path).observations) for path in clients.values())
+    pooled = f"state normalization from 3 clients' moments ({count} observations)"
+    assert pooled in (run_dir / "logs/flower.log").read_text()
+    data.check_recorded(run_dir, clients)
 
 
 @pytest.mark.slow
@@ -139,6 +146,7 @@ def test_offline_federation_evaluated_in_a_gymnasium_environment(tmp_path):
         reference_returns=[-1200.0, -150.0],
         eval_episodes=0,
         final_eval_episodes=1,
+        engine="batched",  # the server's evaluation; Flower's path is the test's above
     )
     result = data.fedora(tmp_path, "run", str(config))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]

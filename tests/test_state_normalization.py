@@ -4,7 +4,6 @@ the mean and std of the pooled data; clients train, the server evaluates and the
 
 from __future__ import annotations
 
-import csv
 import io
 import logging
 from pathlib import Path
@@ -18,20 +17,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from common.algorithm.packing import unpack_into
 from common.data.normalization import STD_EPSILON, MomentsError, ObservationMoments, StateNormalization, pooled
 from common.data.transitions import load_npz
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import load_config
 from common.runs.evaluation import evaluate_actor
-from common.runs.recorder import checkpoint_normalization, numpy_policy
 from common.runs.server import FederatedServer
 from common.tasks import get_task
 from common.tasks.base import rollout
 from fedora_client.fit import normalized
 from fedora_server.cli import main
 from tests import offline_data as data
-from tests.offline_data import fedora
+from tests.offline_data import check_recorded
 from tests.strategy_rounds import NamedProxy, logged_messages, make_strategy
 
 LOW, HIGH = tuple(data.LOW.tolist()), tuple(data.HIGH.tolist())
@@ -54,37 +51,6 @@ def client_files(directory: Path) -> dict[str, str]:
 def write_config(path: Path, clients: dict[str, str], **extra) -> Path:
     bounds = {"action_low": list(LOW), "action_high": list(HIGH), "state_normalization": "federated"}
     return data.write_config(path, clients, **{**bounds, **extra})
-
-
-def pooled_from_files(clients: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
-    """What TD3-BC computes on the pooled data: numpy's mean and std over every client's observations, + 1e-3."""
-    observations = np.concatenate([load_npz(path).observations for path in clients.values()]).astype(np.float64)
-    return observations.mean(axis=0), observations.std(axis=0) + STD_EPSILON
-
-
-def check_recorded(run_dir: Path, clients: dict[str, str]) -> None:
-    """policy.npz and the checkpoint hold the pooled data's mean and std; the numpy loader's action on raw s is
-    the torch actor's on (s - mean) / std."""
-    mean, std = pooled_from_files(clients)
-    exported = np.load(run_dir / "policy.npz")
-    np.testing.assert_allclose(exported["observation_mean"], mean, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(exported["observation_std"], std, rtol=1e-9, atol=1e-9)
-    checkpointed = checkpoint_normalization(run_dir / "checkpoints" / "latest.pt")
-    assert checkpointed is not None
-    np.testing.assert_array_equal(checkpointed.mean, exported["observation_mean"])
-    np.testing.assert_array_equal(checkpointed.std, exported["observation_std"])
-
-    config = load_config(run_dir / "config.yaml")
-    server = FederatedServer.start(config, run_dir)  # resumes from the checkpoint: no client is asked again
-    assert server.normalization is not None and not server.wants_observation_moments
-    np.testing.assert_array_equal(server.normalization.mean, checkpointed.mean)
-    actor = server.spec.actor()
-    unpack_into(actor, server.actor_vector)
-    raw = np.concatenate([load_npz(path).observations[:50] for path in clients.values()])
-    with torch.no_grad():
-        expected = actor(torch.as_tensor(((raw - mean) / std).astype(np.float32))).numpy()
-    np.testing.assert_allclose(numpy_policy(run_dir / "policy.npz")(raw), expected, rtol=1e-5, atol=1e-5)
-    assert not np.allclose(expected, actor(torch.as_tensor(raw)).detach().numpy(), atol=1e-3)  # it matters
 
 
 @settings(max_examples=25, deadline=None)
@@ -186,18 +152,6 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
 
 
 @pytest.mark.slow
-def test_flower_simulation_pools_the_clients_moments_before_round_1(tmp_path):
-    clients = client_files(tmp_path / "owners")
-    config = write_config(tmp_path / "own.yaml", clients, state_normalization="none", rounds=1)
-    result = fedora(tmp_path, "run", str(config), "--set", "state_normalization=federated")
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    [run_dir] = list((tmp_path / "runs").iterdir())
-    check_recorded(run_dir, clients)
-    assert "state normalization from 2 clients' moments (400 observations)" in (run_dir / "logs/flower.log").read_text()
-    # both clients' fits used the mean and std of the fit config (without them a client's fit raises)
-    assert [row["clients_used"] for row in csv.DictReader((run_dir / "metrics.csv").open())] == ["2"]
-
-
 @pytest.mark.parametrize(
     ("setting", "named"),
     [

@@ -70,6 +70,13 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
         "cell, say) as one computation; each keeps its own run directory (default 1: one after another)",
     )
     experiment.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run each run (or group of --together runs) as a task on the Ray cluster at ADDRESS "
+        "(host:port of its head, or auto); --out must be a directory every node sees at the same path",
+    )
+    experiment.add_argument(
         "--yes",
         action="store_true",
         help=f"run a grid of more than {CONFIRM_RUNS} runs (without it such a grid is refused)",
@@ -120,49 +127,13 @@ def experiment_command(args: argparse.Namespace) -> int:
             *[f"--only '{cell}'" for cell in args.only],
             *([f"--out {args.out}"] if args.out else []),
             *([f"--together {args.together}"] if args.together > 1 else []),
+            *([f"--ray {args.ray}"] if args.ray else []),
         ]
     )
     if args.list:
         for run in runs:
             print(f"{run_state(run):>8}  {run.cell}, seed {run.seed}: {run.run_dir}")
         return 0
-
-    def execute(config: ExperimentConfig, run_dir: Path, label: str) -> None:
-        config = resolved_data_dir(config)
-        partition = prepare_run(config, args.processes)  # before its run directory exists
-        new = not run_dir.exists()
-        try:
-            config_file = claim_run_dir(run_dir, config)
-            console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
-            status = execute_run(config, run_dir, config_file, partition, console, args.processes, FEDERATION_TIMEOUT_S)
-        except EXPECTED_ERRORS:
-            if new:
-                remove_failed_start(run_dir)
-            raise
-        if status:
-            raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
-
-    def execute_together(group: list[PlannedRun], labels: list[str]) -> None:
-        """The group's runs as one batched computation, each started (or resumed) in its own directory."""
-        members, consoles, made = [], [], []
-        try:
-            for run, label in zip(group, labels):
-                config = resolved_data_dir(run.config)
-                partition = prepare_run(config, args.processes)
-                if not run.run_dir.exists():
-                    made.append(run.run_dir)
-                claim_run_dir(run.run_dir, config)
-                console = RunConsole(config.rounds, run.run_dir / "logs" / "flower.log", prefix=f"{label} | ")
-                consoles.append(console)
-                members.append(BatchedRun(config, run.run_dir, partition, console.line))
-            run_batched_federations(members)
-        except EXPECTED_ERRORS:
-            for run_dir in made:
-                remove_failed_start(run_dir)
-            raise
-        finally:
-            for console in consoles:
-                console.close()
 
     def report() -> None:
         write_report(
@@ -174,7 +145,20 @@ def experiment_command(args: argparse.Namespace) -> int:
             order=list(dict.fromkeys(run.cell for run in runs)),
         )
 
-    counts = run_experiment(runs, execute, report, together=args.together, execute_together=execute_together)
+    if args.ray is not None:
+        if args.processes:
+            raise ConfigError("--ray and --processes: a grid on Ray trains on the batched engine, without Flower")
+        from fedora_server.cluster import run_experiment_on_ray  # Ray takes seconds to import
+
+        counts = run_experiment_on_ray(args.ray, runs, args.together, report)
+    else:
+        counts = run_experiment(
+            runs,
+            lambda config, run_dir, label: execute(config, run_dir, label, args.processes),
+            report,
+            together=args.together,
+            execute_together=lambda group, labels: execute_together(group, labels, args.processes),
+        )
     if not (out / "results.json").is_file():
         report()  # every run was already done
     print(
@@ -182,6 +166,46 @@ def experiment_command(args: argparse.Namespace) -> int:
         f"{counts['skipped']} already done; report: {out / 'report.md'}"
     )
     return 1 if counts["failed"] else 0
+
+
+def execute(config: ExperimentConfig, run_dir: Path, label: str, processes: bool = False) -> None:
+    """One run of a grid, started or resumed in ``run_dir`` (the CLI's own run path)."""
+    config = resolved_data_dir(config)
+    partition = prepare_run(config, processes)  # before its run directory exists
+    new = not run_dir.exists()
+    try:
+        config_file = claim_run_dir(run_dir, config)
+        console = RunConsole(config.rounds, run_dir / "logs" / "flower.log", prefix=f"{label} | ")
+        status = execute_run(config, run_dir, config_file, partition, console, processes, FEDERATION_TIMEOUT_S)
+    except EXPECTED_ERRORS:
+        if new:
+            remove_failed_start(run_dir)
+        raise
+    if status:
+        raise ConfigError(f"{run_dir}: the run failed; its logs are in {run_dir / 'logs'}")
+
+
+def execute_together(group: list[PlannedRun], labels: list[str], processes: bool = False) -> None:
+    """The group's runs as one batched computation, each started (or resumed) in its own directory."""
+    members, consoles, made = [], [], []
+    try:
+        for run, label in zip(group, labels):
+            config = resolved_data_dir(run.config)
+            partition = prepare_run(config, processes)
+            if not run.run_dir.exists():
+                made.append(run.run_dir)
+            claim_run_dir(run.run_dir, config)
+            console = RunConsole(config.rounds, run.run_dir / "logs" / "flower.log", prefix=f"{label} | ")
+            consoles.append(console)
+            members.append(BatchedRun(config, run.run_dir, partition, console.line))
+        run_batched_federations(members)
+    except EXPECTED_ERRORS:
+        for run_dir in made:
+            remove_failed_start(run_dir)
+        raise
+    finally:
+        for console in consoles:
+            console.close()
 
 
 def report_command(args: argparse.Namespace) -> int:
