@@ -3,7 +3,7 @@
 Each group that :func:`~common.runs.experiment.run_groups` makes (one run, or up to ``--together`` batched-engine
 runs trained as one computation) is one Ray task asking for the CPUs and GPUs its group trains with. The runs
 are the batched engine's and the offline baselines', which train inside the task's process; a Flower
-simulation attaches to a cluster by itself instead (docs/usage.md, "A grid on a Ray cluster"). Every node
+simulation attaches to a cluster by itself instead (docs/experiments.md, "A grid on a Ray cluster"). Every node
 must run the same fedora-flower install and see the output directory at the same path (a shared file system);
 the data directory too, or each node builds its own copy of a partition (the draw is the seed's, wherever it is
 built). A task lost with its node, or with its worker process, is retried by Ray on a node that is still there,
@@ -57,7 +57,7 @@ def run_experiment_on_ray(
             raise ConfigError(
                 f"--ray: {run.cell}, seed {run.seed} has engine {run.config.engine}; a grid on Ray trains on the "
                 "batched engine (--set engine=batched), or a Flower simulation joins the cluster by itself "
-                "(docs/usage.md)"
+                "(docs/experiments.md)"
             )
     counts = {"skipped": len(runs) - len(todo), "finished": 0, "failed": 0}
     progress(f"{len(runs)} runs: {counts['skipped']} already done, {len(todo)} to run on the Ray cluster at {address}")
