@@ -11,8 +11,8 @@
 #   4. compose.yml: a 2-round insecure run, its summary and metrics checked;
 #   5. compose.yml + compose-tls.yml (certificates from deploy/make-certs.sh, SuperNode keys
 #      registered): after round 1 one SuperNode's process is killed as a crash would; the run must
-#      finish with that client named as dropped, Docker's restart policy must bring it back, and it
-#      must take part in the next run;
+#      finish, naming that client as dropped in round 2 unless it was back within the round's
+#      timeout, Docker's restart policy must bring it back, and it must take part in the next run;
 #   6. down -v, then it stops what it started (by pid) and removes its bridge and work directory.
 # The engine's data (base image, build cache) and the wheelhouse stay between runs, so a second run
 # is fast. Exit 77 with one line when a Docker engine cannot run here at all (the test skips on it).
@@ -331,7 +331,11 @@ done
 compose_files=(-f compose.yml -f compose-tls.yml)
 say "compose.yml + compose-tls.yml: up (keys registered by register-supernodes), a 3-round run"
 "$compose_bin" "${compose_files[@]}" up -d >/dev/null 2>&1 || die "docker compose up (TLS) failed"
-submit tls --ca-cert /app/certs/ca.crt --overrides 'rounds=3;round_timeout_s=30' &
+# A round includes each SuperNode's `flwr-clientapp` start (torch's import): over 30 s for a healthy client on
+# a loaded CI machine, where a 30 s timeout once dropped client-000. With 90 s, the killed SuperNode may come
+# back within round 2: Docker restarts it, and once its old heartbeat has expired (about 60 s) the SuperLink
+# activates it under the same node ID (its key's), and it answers round 2's message. Both outcomes are right.
+submit tls --ca-cert /app/certs/ca.crt --overrides 'rounds=3;round_timeout_s=90' &
 submit_pid=$!
 deadline=$((SECONDS + RUN_S))
 until [[ -s volumes/runs/tls/metrics.csv ]] && grep -q '^1,' volumes/runs/tls/metrics.csv; do
@@ -349,8 +353,12 @@ say "round 1 recorded: supernode-2 (client-001) killed"
 wait "$submit_pid" || { tail -n 30 "$work/tls.log" >&2; die "the TLS run failed after the SuperNode was killed"; }
 checked volumes/runs/tls 3
 [[ $(rows_field volumes/runs/tls 1 clients_used) == 2 ]] || die "TLS round 1 did not use both clients"
-[[ $(rows_field volumes/runs/tls 2 dropped_clients) == *client-001* ]] || die "TLS round 2 does not name client-001 as dropped"
-say "the TLS run finished with client-001 named as dropped in round 2"
+if [[ $(rows_field volumes/runs/tls 2 clients_used) == 2 ]]; then
+    say "the TLS run finished; supernode-2 was back within round 2's timeout and client-001 took part in it"
+else
+    [[ $(rows_field volumes/runs/tls 2 dropped_clients) == *client-001* ]] || die "TLS round 2 does not name client-001 as dropped"
+    say "the TLS run finished with client-001 named as dropped in round 2"
+fi
 
 # Docker's restart policy brings it back; the SuperLink accepts it once the old node's heartbeat expired.
 deadline=$((SECONDS + REACTIVATE_S))

@@ -51,12 +51,15 @@ def test_compose_smoke_builds_the_image_and_federates_through_a_supernode_crash(
     assert result.returncode == 0, (
         f"compose-smoke.sh exited {result.returncode}:\n{result.stdout[-6000:]}\n{result.stderr[-6000:]}"
     )
-    for step in (
-        "image check: no .git",
-        "insecure run finished",
-        "named as dropped in round 2",
-        "restarted by Docker",
-        "took part again",
-        "passed",
+    # Round 2 either drops the killed client or, when Docker had it back within the timeout, uses it.
+    for steps in (
+        ("image check: no .git",),
+        ("insecure run finished",),
+        ("named as dropped in round 2", "client-001 took part in it"),
+        ("restarted by Docker",),
+        ("took part again",),
+        ("passed",),
     ):
-        assert step in result.stdout, f"compose-smoke.sh passed without '{step}':\n{result.stdout}"
+        assert any(step in result.stdout for step in steps), (
+            f"compose-smoke.sh passed without {steps}:\n{result.stdout}"
+        )
