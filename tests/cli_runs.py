@@ -25,7 +25,9 @@ TINY = [
 ]
 
 
-def run_fedora(tmp_path: Path, *extra: str, timeout: int = 300) -> tuple[subprocess.CompletedProcess, Path]:
+# 600 s: a tiny Flower federation took up to 172 s on a loaded CI machine, and when Ray's local start crashes
+# `fedora run` starts the simulation again, paying Flower's start-up twice (a 300 s limit failed a stop so).
+def run_fedora(tmp_path: Path, *extra: str, timeout: int = 600) -> tuple[subprocess.CompletedProcess, Path]:
     sets = [
         arg
         for item in [*TINY, f"output_dir={tmp_path / 'runs'}", f"data_dir={tmp_path / 'data'}"]

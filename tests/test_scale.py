@@ -22,7 +22,7 @@ def sampled_clients(run_dir: Path) -> list[set[str]]:
 def test_fifty_clients_twenty_sampled_per_round(tmp_path):
     shape = ["client_mix={expert: 25, random: 25}", "clients_per_round=20", "eval_episodes=1", "final_eval_episodes=1"]
     sets = [arg for item in shape for arg in ("--set", item)]
-    _, run_dir = run_fedora(tmp_path / "flower", *sets, timeout=600)
+    _, run_dir = run_fedora(tmp_path / "flower", *sets)
     sampled = sampled_clients(run_dir)
     assert all(len(names) == 20 for names in sampled)
     assert sampled[0] != sampled[1]  # sampled afresh each round
