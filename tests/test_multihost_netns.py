@@ -35,7 +35,10 @@ ROGUE = "rogue-002"
 READY_S = 90  # a SuperLink up and its keys registered
 NODES_ONLINE_S = 60
 ROGUE_REFUSED_S = 60
-RUN_FINISHED_S = 300  # a 2-round run: rounds took 55 s beside a fresh Docker image build (150 s was too short)
+# A 2-round run from `flwr run`'s start: rounds took 55 s beside a fresh Docker image build (150 s was too short),
+# and on CI beside test_faults' federations `flwr run` took 58 s to submit, a ClientApp 22 s to load, and the
+# summary came a few seconds after 300 s.
+RUN_FINISHED_S = 600
 TINY_RUN = [
     "task=pendulum",
     "rounds=2",
