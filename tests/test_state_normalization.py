@@ -28,6 +28,7 @@ from common.tasks.base import rollout
 from fedora_client.fit import normalized
 from fedora_server.cli import main
 from tests import offline_data as data
+from tests.cli_runs import TINY
 from tests.offline_data import check_recorded
 from tests.strategy_rounds import NamedProxy, logged_messages, make_strategy
 
@@ -151,12 +152,27 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
     check_recorded(run_dir, clients)
 
 
+def test_centralized_td3_bc_normalizes_with_the_pooled_datas_mean_and_std(tmp_path, monkeypatch):
+    """TD3-BC's own normalization for the pooled baseline: the moments of every client's partition file,
+    pooled as a federation's server pools them, are numpy's mean and std of the pooled data (+ 1e-3)."""
+    monkeypatch.chdir(tmp_path)
+    sets = [*TINY, "algorithm=centralized", "state_normalization=federated", "rounds=1", "data_dir=data"]
+    assert main(["run", *(arg for item in sets for arg in ("--set", item))]) == 0
+    [run_dir] = list((tmp_path / "runs").iterdir())
+    files = sorted((tmp_path / "data").rglob("client_*.npz"))
+    assert len(files) == 2
+    observations = np.concatenate([load_npz(path).observations for path in files]).astype(np.float64)
+    exported = np.load(run_dir / "policy.npz")
+    np.testing.assert_allclose(exported["observation_mean"], observations.mean(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(exported["observation_std"], observations.std(axis=0) + STD_EPSILON, rtol=1e-9)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("setting", "named"),
     [
         (["state_normalization=zscore"], "one of none, federated"),
-        (["state_normalization=federated", "algorithm=centralized"], "none for algorithm centralized"),
+        (["state_normalization=federated", "algorithm=individual"], "none for algorithm individual"),
     ],
 )
 def test_a_bad_setting_is_one_line_naming_the_field(tmp_path, capsys, monkeypatch, setting, named):

@@ -20,6 +20,8 @@ import torch
 from common.algorithm.device import training_device
 from common.algorithm.learner import LocalLearner
 from common.algorithm.rebalancing import return_weighted_probabilities
+from common.data.normalization import ObservationMoments, StateNormalization
+from common.data.normalization import pooled as pooled_moments
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import TransitionDataset, load_npz
 from common.runs.config import ExperimentConfig, objective, offline_steps_per_round
@@ -40,11 +42,14 @@ def run_offline_baseline(
     spec = task.model_spec(config.hidden_sizes)
     datasets = [load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)]
     pooled = config.algorithm != "individual"
+    normalization = pooled_normalization(config, datasets)
     named = (
         {"pooled": TransitionDataset.concatenate(datasets)}
         if pooled
         else {client_name(i): d for i, d in enumerate(datasets)}
     )
+    if normalization is not None:
+        named = {name: normalization.dataset(data) for name, data in named.items()}
     device = training_device(config.device)
     learners = {
         name: LocalLearner(
@@ -72,7 +77,9 @@ def run_offline_baseline(
         if server_round % config.eval_every == 0 or is_last:
             episodes = config.final_eval_episodes if is_last else config.eval_episodes
             evaluations = {
-                name: evaluate_actor(task, learner.actor, episodes, evaluation_seed(config.seed, server_round))
+                name: evaluate_actor(
+                    task, learner.actor, episodes, evaluation_seed(config.seed, server_round), normalization
+                )
                 for name, learner in learners.items()
             }
             evaluation = mean_evaluation(list(evaluations.values()))
@@ -89,11 +96,13 @@ def run_offline_baseline(
             )
         )
     best = max(learners.values(), key=lambda learner: learner.policy_value(learner.actor, learner.critic))
-    export_policy(run_dir, best.actor)
+    export_policy(run_dir, best.actor, normalization)
     task.plot_policies(
         run_dir / "trajectories.png",
         {
-            f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""): as_policy(learner.actor)
+            f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""): as_policy(
+                learner.actor, normalization
+            )
             for name, learner in list(learners.items())[:4]
         },
     )
@@ -102,6 +111,14 @@ def run_offline_baseline(
     if by_level:
         extra["final_normalized_score_by_level"] = by_level
     return recorder.finish(evaluation, config.rounds, extra)
+
+
+def pooled_normalization(config: ExperimentConfig, datasets: list[TransitionDataset]) -> StateNormalization | None:
+    """``state_normalization: federated`` on the pooled data: the mean and std pooled from each client's
+    moments, as a federation's server forms them; on the pooled dataset that is TD3-BC's own normalization."""
+    if config.state_normalization == "none":
+        return None
+    return pooled_moments([ObservationMoments.of(dataset) for dataset in datasets])
 
 
 def sampling_probabilities(config: ExperimentConfig, dataset: TransitionDataset) -> np.ndarray | None:

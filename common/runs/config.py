@@ -40,6 +40,8 @@ FEDERATED_ALGORITHMS = ("fedora", "fedora-paper", "fedora-ravg", "fedora-rc", "f
 # No federation: trained in one process. cql and iql come from d3rlpy (fedora_tools/d3rlpy_baselines.py).
 D3RLPY_ALGORITHMS = ("cql", "iql")
 OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", *D3RLPY_ALGORITHMS)
+# TD3-BC on every client's data together: the baselines that one normalization of the pooled data serves
+POOLED_BASELINES = ("centralized", "td3bc-rb")
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
@@ -414,9 +416,10 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
         f"one of {', '.join(STATE_NORMALIZATIONS)}",
     )
     require(
-        config.state_normalization == "none" or config.federated,
+        config.state_normalization == "none" or config.federated or config.algorithm in POOLED_BASELINES,
         "state_normalization",
-        f"none for algorithm {config.algorithm} (federated is the federation's: its clients pool their moments)",
+        f"none for algorithm {config.algorithm} (federated pools every client's moments: a federation's "
+        f"or {' and '.join(POOLED_BASELINES)}'s pooled data)",
     )
     require(config.precision in PRECISIONS, "precision", f"one of auto, {', '.join(PRECISIONS)}")
     require(
