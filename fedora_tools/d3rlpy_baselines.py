@@ -23,7 +23,7 @@ import torch
 from common.data.partitions import client_dataset_path
 from common.data.transitions import TransitionDataset, load_npz
 from common.runs.config import ExperimentConfig, offline_steps_per_round
-from common.runs.datasets import reference_returns
+from common.runs.datasets import behaviour_returns, reference_returns
 from common.runs.recorder import RunRecorder
 from common.runs.rundir import client_levels_by_name
 from common.seeds import evaluation_seed
@@ -68,7 +68,12 @@ def run_d3rlpy_baseline(
     algorithm.build_with_dataset(dataset)
     steps = offline_steps_per_round(config)
     recorder = RunRecorder(
-        run_dir, config, reference_returns(config), client_levels_by_name(config), reports_success=task.reports_success
+        run_dir,
+        config,
+        reference_returns(config),
+        client_levels_by_name(config),
+        reports_success=task.reports_success,
+        behaviour_returns=behaviour_returns(config),
     )
     evaluation = None
     for server_round in range(1, config.rounds + 1):

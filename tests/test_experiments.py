@@ -18,7 +18,7 @@ from common.algorithm.aggregation import client_weights
 from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.transitions import TransitionDataset
 from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_yaml
-from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, plan_runs, run_state
+from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, packaged_note, plan_runs, run_state
 from common.runs.results import (
     INTERVAL_NOTE,
     README_BLOCK,
@@ -224,7 +224,18 @@ def test_an_interval_needs_three_seeds_and_the_report_names_the_references():
     assert "| 70.0 |" in table and "70.0 [" in table and INTERVAL_NOTE in table
     assert INTERVAL_NOTE not in results_table([three])
     report = markdown({"title": "t", "command": "c", "made": "now", "cells": [two, three]}, [])
-    assert "- hopper: normalized score 0 = return 15.2, 100 = return 3078.7" in report
+    assert "- hopper: normalized score 0 = return 15.2, 100 = return 3078.7\n" in report  # none recorded: none said
+    [run] = finished_runs([60.0], references)
+    run.summary["behaviour_returns"] = {"expert": 3078.7, "medium": 985.6}
+    stated = markdown({"title": "t", "command": "c", "made": "now", "cells": [cell_result("one", [run])]}, [])
+    assert "100 = return 3078.7; the clients' behaviours: expert 3078.7, medium 985.6" in stated
+
+
+def test_a_later_report_states_the_note_of_the_packaged_experiment_its_runs_came_from():
+    note = load_experiment("fig1-hopper-reduced").note
+    assert note and packaged_note(["fig1-hopper-reduced/fedora", "fig1-hopper-reduced/fed-a"]) == note
+    assert packaged_note(["fig1-hopper-reduced/fedora", "fig5-turtlebot/fedora"]) == ""  # two experiments
+    assert packaged_note(["my-own/fedora"]) == packaged_note(["hopper-fedora"]) == ""  # none packaged
 
 
 def test_a_cell_of_runs_normalized_by_different_references_warns():
@@ -273,6 +284,9 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
         assert cell["best_normalized_score"]["mean"] >= cell["final_normalized_score"]["mean"] - 1e-9
     summary = json.loads((out / "runs" / "fedora-rc__seed1" / "summary.json").read_text())
     assert cells["fedora-rc"]["final_normalized_score"]["per_seed"]["1"] == summary["final_normalized_score"]
+    returns = summary["behaviour_returns"]  # the clients' levels, measured as the references are
+    assert set(returns) == {"expert", "degraded"} and returns["expert"] == summary["reference_returns"]["expert"]
+    assert summary["reference_returns"]["random"] < returns["degraded"] < returns["expert"]
     assert set(cells["individual"]["by_level"]) == {"expert", "degraded"}
     for algorithm in ("cql", "iql"):  # d3rlpy's, on the pooled data
         summary = json.loads((out / "runs" / f"{algorithm}__seed0" / "summary.json").read_text())
@@ -281,6 +295,7 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     assert "dataset_mean_reward/client-000" in metrics[0]
     report = (out / "report.md").read_text()
     assert "a tiny grid" in report and "| individual [expert clients] | 2 |" in report
+    assert f"the clients' behaviours: expert {returns['expert']:.1f}, degraded {returns['degraded']:.1f}" in report
     assert (out / "curves.png").stat().st_size > 0 and (out / "weights_by_level.png").stat().st_size > 0
 
     (out / "runs" / "td3bc-rb__seed1" / "summary.json").unlink()  # as if that run had been interrupted

@@ -34,6 +34,7 @@ from common.data.transitions import (
     load_npz,
     save_npz,
 )
+from common.tasks import get_task
 from common.tasks.mujoco.levels import (
     PAPER_MIXES,
     build_dataset,
@@ -50,6 +51,7 @@ from common.tasks.mujoco.policies import (
     ENV_FAMILIES,
     LEVELS,
     build_actor_mlp,
+    committed_file,
     load_behaviour_policy,
     normalized_score,
 )
@@ -599,3 +601,14 @@ def test_the_pinned_simulator_is_the_one_the_committed_references_were_measured_
             assert (measured["mujoco"], measured["gymnasium"]) == (mujoco.__version__, gymnasium.__version__), (
                 manifest_path
             )
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"])
+def test_a_mujoco_tasks_behaviour_returns_are_its_committed_manifests(env_id):
+    task = get_task(ENV_FAMILIES[env_id])
+    levels = ["medium", "expert", "medium-replay", "random"]
+    returns = task.behaviour_returns(Path("unused"), levels)
+    assert list(returns) == levels
+    for level in levels:
+        assert returns[level] == json.loads(committed_file(env_id, level, ".json").read_text())["return_mean"]
+    assert (returns["random"], returns["expert"]) == task.reference_returns(Path("unused"))

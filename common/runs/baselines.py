@@ -25,7 +25,7 @@ from common.data.normalization import pooled as pooled_moments
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import TransitionDataset, load_npz
 from common.runs.config import ExperimentConfig, objective, offline_steps_per_round
-from common.runs.datasets import reference_returns
+from common.runs.datasets import behaviour_returns, reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.recorder import RunRecorder, export_policy
 from common.runs.rundir import client_levels_by_name
@@ -66,7 +66,14 @@ def run_offline_baseline(
     }
     steps = offline_steps_per_round(config)
     levels = client_levels_by_name(config)
-    recorder = RunRecorder(run_dir, config, reference_returns(config), levels, reports_success=task.reports_success)
+    recorder = RunRecorder(
+        run_dir,
+        config,
+        reference_returns(config),
+        levels,
+        reports_success=task.reports_success,
+        behaviour_returns=behaviour_returns(config),
+    )
     by_level: dict[str, float] = {}
     for server_round in range(1, config.rounds + 1):
         started = time.monotonic()

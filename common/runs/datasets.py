@@ -76,3 +76,8 @@ def ensure_partition(config: ExperimentConfig, progress: Callable[[str], None] =
 def reference_returns(config: ExperimentConfig) -> tuple[float, float]:
     """(random, expert) returns of the config's task: the normalized score's 0 and 100."""
     return run_task(config).reference_returns(data_dir(config))
+
+
+def behaviour_returns(config: ExperimentConfig) -> dict[str, float]:
+    """The return of each behaviour policy the config's clients' data came from (its ``client_mix`` levels)."""
+    return run_task(config).behaviour_returns(data_dir(config), config.client_mix)

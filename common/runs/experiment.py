@@ -27,7 +27,7 @@ import json
 import math
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -78,6 +78,18 @@ PACKAGED_EXPERIMENTS = PACKAGED_CONFIGS / "experiments"
 def experiment_path(name: str | Path) -> Path:
     """A file that exists, else a packaged experiment by name (``fig5-turtlebot``)."""
     return packaged_or_path(name, PACKAGED_EXPERIMENTS, "experiment")
+
+
+def packaged_note(run_names: Iterable[str]) -> str:
+    """The note of the packaged experiment the runs were planned from (a grid's run is named EXPERIMENT/CELL),
+    for a report made later by ``fedora report``; "" when they name none, or more than one."""
+    experiments = {str(name).split("/", 1)[0] for name in run_names if "/" in str(name)}
+    if len(experiments) != 1:
+        return ""
+    [name] = experiments
+    if not (PACKAGED_EXPERIMENTS / f"{name}.yaml").is_file():
+        return ""
+    return load_experiment(name).note
 
 
 def load_experiment(source: str | Path) -> Experiment:

@@ -7,7 +7,7 @@ import io
 import math
 import pickle
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -79,8 +79,10 @@ class RunRecorder:
         client_levels: dict[str, str] | None = None,
         resume_after: int = 0,
         reports_success: bool = False,
+        behaviour_returns: Mapping[str, float] | None = None,
     ) -> None:
         self.run_dir, self.config, self.references = run_dir, config, references
+        self.behaviour_returns = dict(behaviour_returns or {})  # per client_mix level, for the report
         self.reports_success = reports_success
         self.client_levels = client_levels or {}
         # A resumed run keeps the rows of the rounds its checkpoint covers, and only those.
@@ -198,6 +200,7 @@ class RunRecorder:
             "final_collision_rate": final_evaluation.collision_rate,
             "final_eval_episodes": self.config.final_eval_episodes,
             "reference_returns": {"random": self.references[0], "expert": self.references[1]},
+            "behaviour_returns": self.behaviour_returns,
             **(extra or {}),
         }
         self.plot()

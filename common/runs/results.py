@@ -194,6 +194,7 @@ def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr)
     if len(references) > 1:
         warn(f"cell {name}: its runs were normalized by different reference returns ({', '.join(references)})")
     result["reference_returns"] = finished[0].summary.get("reference_returns")
+    result["behaviour_returns"] = finished[0].summary.get("behaviour_returns") or {}  # before it was recorded: {}
     if all(run.summary.get("reports_success") for run in finished):
         result["final_success_rate"] = stats({run.seed: float(run.summary["final_success_rate"]) for run in finished})
     levels = sorted(
@@ -375,16 +376,30 @@ def _iqm(cell: dict[str, Any]) -> str:
 
 
 def references_lines(cells: list[dict[str, Any]]) -> list[str]:
-    """Per task, the behaviour returns its scores are normalized by (0 = random, 100 = expert)."""
+    """Per task, the behaviour returns its scores are normalized by (0 = random, 100 = expert), and the return
+    of each behaviour its clients' data came from (runs recorded before they were kept show none)."""
     by_task: dict[str, dict[str, Any]] = {}
+    behaviours: dict[str, dict[str, Any]] = {}
     for cell in cells:
         if cell.get("reference_returns"):
             by_task.setdefault(str(cell["task"]), cell["reference_returns"])
-    return [
-        f"- {task}: normalized score 0 = return {_number(refs.get('random'))}, "
-        f"100 = return {_number(refs.get('expert'))}"
-        for task, refs in by_task.items()
-    ]
+            behaviours.setdefault(str(cell["task"]), {}).update(cell.get("behaviour_returns") or {})
+    lines = []
+    for task, refs in by_task.items():
+        zero, hundred = _number(refs.get("random")), _number(refs.get("expert"))
+        line = f"- {task}: normalized score 0 = return {zero}, 100 = return {hundred}"
+        if behaviours[task]:
+            line += "; the clients' behaviours: " + ", ".join(
+                f"{level} {_number(value)}" for level, value in sorted(behaviours[task].items(), key=_by_return)
+            )
+        lines.append(line)
+    return lines
+
+
+def _by_return(item: tuple[str, Any]) -> tuple[float, str]:
+    """Best behaviour first; a return that is not a number last."""
+    value = item[1]
+    return (-float(value) if isinstance(value, float | int) else math.inf), item[0]
 
 
 def _number(value: Any) -> str:

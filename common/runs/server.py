@@ -27,7 +27,7 @@ from common.algorithm.report import ClientReport, non_finite_metrics
 from common.data.normalization import MomentsError, ObservationMoments, StateNormalization, pooled
 from common.files import write_json
 from common.runs.config import ConfigError, ExperimentConfig
-from common.runs.datasets import reference_returns
+from common.runs.datasets import behaviour_returns, reference_returns
 from common.runs.defences import Aggregation, privacy_summary
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.offline import is_offline, run_task
@@ -156,6 +156,7 @@ class FederatedServer:
             client_levels_by_name(config),
             resume_after=completed,
             reports_success=task.reports_success,
+            behaviour_returns=behaviour_returns(config),
         )
         # task offline: |D_i| is checked only against sizes an operator declares, never read from the clients' data
         known_sizes = dict(config.declared_dataset_sizes) if is_offline(config) else client_sizes_by_name(config)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -206,6 +206,32 @@ class Task:
             },
         )
         return random_return.mean_return, expert_return.mean_return
+
+    def behaviour_returns(self, cache_dir: Path, levels: Iterable[str]) -> dict[str, float]:
+        """The return of each behaviour policy ``levels`` names, for a report to state beside the references:
+        random's and expert's are :meth:`reference_returns`'; another policy level is measured as they are
+        (same episodes and seed) and cached with the same key; a level that is no policy is left out."""
+        wanted = [level for level in dict.fromkeys(levels) if level in self.policy_levels]
+        random_return, expert_return = self.reference_returns(cache_dir)
+        returns = {self.random_level: random_return, self.expert_level: expert_return}
+        others = [level for level in wanted if level not in returns]
+        if others:
+            returns.update(self._measured_returns(cache_dir, others))
+        return {level: returns[level] for level in wanted}
+
+    def _measured_returns(self, cache_dir: Path, levels: list[str]) -> dict[str, float]:
+        path = cache_dir / self.name / "behaviour_returns.json"
+        provenance = {**self.data_provenance(), "episodes": self.reference_episodes, "seed": REFERENCE_SEED}
+        cached = json.loads(path.read_text()) if path.is_file() else None
+        known: dict[str, float] = {}
+        if cached is not None and describe_difference(cached.get("provenance"), provenance) is None:
+            known = {str(level): float(value) for level, value in cached["returns"].items()}
+        missing = [level for level in levels if level not in known]
+        for level in missing:
+            known[level] = evaluate_behaviour(self, level, self.reference_episodes, REFERENCE_SEED).mean_return
+        if missing:
+            write_json(path, {"returns": known, "episodes": self.reference_episodes, "provenance": provenance})
+        return {level: known[level] for level in levels}
 
     def plot_policies(self, path: Path, policies: Mapping[str, Policy]) -> bool:
         """Draw the task's own figure of some policies to ``path`` (TurtleBot: the paper's trajectory plot);

@@ -10,7 +10,7 @@ config names (random, expert) reference returns.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -119,6 +119,10 @@ class OfflineTask(Task):
         if len(self.references) == 2:
             return float(self.references[0]), float(self.references[1])
         return NO_REFERENCES
+
+    def behaviour_returns(self, cache_dir: Path, levels: Iterable[str]) -> dict[str, float]:
+        """The user's own data: no behaviour policy is known to measure."""
+        return {}
 
     def data_provenance(self) -> dict:
         return {"task": OFFLINE, "eval_env": self.eval_env}

@@ -11,12 +11,13 @@ from common.runs.experiment import (
     CONFIRM_RUNS,
     PlannedRun,
     load_experiment,
+    packaged_note,
     plan_runs,
     planned_count,
     run_experiment,
     run_state,
 )
-from common.runs.results import results_table, update_readme, write_report
+from common.runs.results import find_runs, results_table, update_readme, write_report
 from common.runs.rundir import claim_run_dir, remove_failed_start
 from fedora_server.cli.arguments import positive_int, seed_list
 from fedora_server.cli.run import (
@@ -211,7 +212,8 @@ def execute_together(group: list[PlannedRun], labels: list[str], processes: bool
 def report_command(args: argparse.Namespace) -> int:
     out = args.out or (args.paths[0] if len(args.paths) == 1 else Path("report"))
     command = "fedora report " + " ".join(map(str, args.paths)) + (f" --out {args.out}" if args.out else "")
-    results = write_report(args.paths, out, args.title or out.resolve().name, command)
+    names = [run.config.get("name", "") for run in find_runs(args.paths, warn=lambda line: None)]
+    results = write_report(args.paths, out, args.title or out.resolve().name, command, packaged_note(names))
     print(results_table(results["cells"]))
     print(f"\nreport: {out / 'report.md'}")
     if args.readme is not None:

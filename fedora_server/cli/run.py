@@ -22,6 +22,7 @@ from common.runs.config import (
     to_dict,
 )
 from common.runs.datasets import (
+    behaviour_returns,
     check_partition,
     check_runnable,
     ensure_partition,
@@ -136,7 +137,8 @@ def prepare_run(config: ExperimentConfig, processes: bool = False) -> Path:
             f"cannot hold the run's datasets ({error.strerror or error})"
         ) from None
     check_partition(config, partition)
-    reference_returns(config)
+    reference_returns(config)  # measured (or read) here, before a server process needs them
+    behaviour_returns(config)
     return partition
 
 

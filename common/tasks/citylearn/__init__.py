@@ -13,7 +13,7 @@ returns and the references are means over the year's 52 weeks, one episode each.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -166,6 +166,10 @@ class CityLearnTask(Task):
                 )
             returns.append(float(manifest["return_mean"]))
         return returns[0], returns[1]
+
+    def behaviour_returns(self, cache_dir: Path, levels: Iterable[str]) -> dict[str, float]:
+        """Each level's return as its committed manifest records it."""
+        return {level: float(load_manifest(level)["return_mean"]) for level in dict.fromkeys(levels)}
 
 
 CITYLEARN = CityLearnTask("citylearn", ENV_ID, CITYLEARN_LEVELS, expert_level="expert", random_level="random")

@@ -7,7 +7,7 @@ random and expert returns the committed manifests record.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +17,7 @@ from common.tasks.base import BehaviourPolicy, Task
 from common.tasks.mujoco.levels import build_partition, partition_provenance
 from common.tasks.mujoco.policies import (
     LEVELS,
+    load_behaviour_manifest,
     load_behaviour_policy,
     reference_returns,
 )
@@ -62,6 +63,12 @@ class MujocoTask(Task):
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:
         return reference_returns(self.env_id)
+
+    def behaviour_returns(self, cache_dir: Path, levels: Iterable[str]) -> dict[str, float]:
+        """Each level's return as its committed manifest records it (medium-replay's: its rollouts')."""
+        return {
+            level: float(load_behaviour_manifest(self.env_id, level)["return_mean"]) for level in dict.fromkeys(levels)
+        }
 
 
 def _mujoco_task(name: str, env_id: str) -> MujocoTask:
