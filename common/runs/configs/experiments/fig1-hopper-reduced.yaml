@@ -8,6 +8,6 @@ grid:
   seed: [0, 1]
 note: >
   Reduced from the paper's 750 rounds and 4 seeds (fig1-hopper.yaml) to 50 rounds and 2 seeds, sized from
-  the measured 12.4-14.7 s of a 10-client batched round (fp32, 2 cores). Ran here: a round took 14-19 s
-  (individual, whose 10 learners train one after another, 25-34 s); a federated run 13-17 min, centralized
-  2 min, individual about 23 min: about 2 h 20 min of the machine for the grid.
+  the measured 12.4-14.7 s of a 10-client batched round (fp32, 2 cores). Ran here, beside other work: a
+  run's wall time (the table's) was 26 min for FEDORA, 13-14 min for Fed-A and Fed-AC, 2 min for
+  centralized TD3-BC and 25 min for individual (whose 10 learners train one after another).
