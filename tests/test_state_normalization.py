@@ -152,6 +152,24 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
     check_recorded(run_dir, clients)
 
 
+@pytest.mark.parametrize(
+    ("settings", "expected"),
+    [
+        ({"task": "offline", "algorithm": "fedora"}, "federated"),
+        ({"task": "offline", "algorithm": "fed-ac"}, "federated"),
+        ({"task": "offline", "algorithm": "centralized"}, "federated"),
+        ({"task": "offline", "algorithm": "individual"}, "none"),  # each client alone: nothing pooled
+        ({"task": "offline", "algorithm": "fedora", "state_normalization": "none"}, "none"),
+        ({"task": "hopper", "algorithm": "fedora"}, "none"),  # the paper's tasks: as the authors' code
+        ({"task": "turtlebot", "algorithm": "centralized"}, "none"),
+        ({"task": "hopper", "algorithm": "fedora", "state_normalization": "federated"}, "federated"),
+        ({"task": "offline", "algorithm": "fed-a", "dp": "fixed", "weighting": "uniform"}, "none"),  # un-noised sums
+    ],
+)
+def test_unset_state_normalization_is_federated_on_the_users_own_data_only(settings, expected):
+    assert load_config(settings=settings).state_normalization == expected
+
+
 def test_centralized_td3_bc_normalizes_with_the_pooled_datas_mean_and_std(tmp_path, monkeypatch):
     """TD3-BC's own normalization for the pooled baseline: the moments of every client's partition file,
     pooled as a federation's server pools them, are numpy's mean and std of the pooled data (+ 1e-3)."""
@@ -173,6 +191,7 @@ def test_centralized_td3_bc_normalizes_with_the_pooled_datas_mean_and_std(tmp_pa
     [
         (["state_normalization=zscore"], "one of none, federated"),
         (["state_normalization=federated", "algorithm=individual"], "none for algorithm individual"),
+        (["state_normalization=federated", "dp=fixed", "weighting=uniform"], "none with dp"),
     ],
 )
 def test_a_bad_setting_is_one_line_naming_the_field(tmp_path, capsys, monkeypatch, setting, named):

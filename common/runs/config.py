@@ -87,8 +87,9 @@ class ExperimentConfig:
     policy_delay: int = 2  # actor and targets update every policy_delay critic steps
     td3bc_alpha: float = 2.5  # lambda = alpha / mean|Q|
     # none | federated: train and act on (s - mean) / std pooled from every client's per-dimension count, sum
-    # and sum of squares (common/data/normalization.py); none as the authors' FEDORA code
-    state_normalization: str = "none"
+    # and sum of squares (common/data/normalization.py). Unset: none on the paper's tasks, as the authors' FEDORA
+    # code; federated on task offline, where it measured better (docs/own-data.md#state-normalization)
+    state_normalization: str | None = None
 
     # --- FEDORA (Rengarajan et al. 2024) and ablation switches; None = as the algorithm defines ---
     actor_temperature: float = 0.1  # beta in w_i ∝ |D_i| exp(beta J_i) for the actor
@@ -382,9 +383,19 @@ def resolve(config: ExperimentConfig, source: str = "config") -> ExperimentConfi
         filled["clients_per_round"] = sum(filled.get("client_mix", config.client_mix).values())
     if config.precision == "auto":
         filled["precision"] = auto_precision(dataclasses.replace(config, **filled))
+    if config.state_normalization is None:
+        filled["state_normalization"] = default_state_normalization(config)
     config = dataclasses.replace(config, **filled)
     _validate_ranges(config, source)
     return config
+
+
+def default_state_normalization(config: ExperimentConfig) -> str:
+    """Unset: ``federated`` on the user's own data (task offline) wherever the run takes it (not with dp), since it
+    scored higher for FEDORA and centralized TD3-BC on Hopper and HalfCheetah (results/state-normalization);
+    ``none`` on the paper's tasks, whose FEDORA results the authors' code made without it."""
+    takes_it = (config.federated and config.dp == "none") or config.algorithm in POOLED_BASELINES
+    return "federated" if config.task == "offline" and takes_it else "none"
 
 
 def auto_precision(config: ExperimentConfig) -> str:
@@ -586,6 +597,11 @@ def _validate_defences(config: ExperimentConfig, require: typing.Callable[[bool,
         "uniform with dp (the noise is calibrated to equal weights 1/m: J_i and |D_i| are left out of the weights)",
     )
     require(config.robust_aggregation == "none", "robust_aggregation", "none with dp (DP clips every update)")
+    require(
+        config.state_normalization == "none",
+        "state_normalization",
+        "none with dp (federated sends each client's observation sums un-noised, outside the epsilon reported)",
+    )
     stddev = config.dp_clipped_count_stddev
     require(stddev is None or stddev >= 0, "dp_clipped_count_stddev", ">= 0")
     if config.dp == "adaptive" and config.dp_noise_multiplier > 0:
