@@ -11,6 +11,7 @@ grid:
   state_normalization: [none, federated]
   seed: [0, 1]
 note: >
-  Sized from the measured 12.4-14.7 s of a 10-client batched Hopper round (fp32, 2 cores): a 4-client
-  round is about a third of that, so a FEDORA run is about 10 min at one thread, centralized TD3-BC
-  (380 steps a round on the pooled data) 3 min.
+  Sized from the measured 12.4-14.7 s of a 10-client batched Hopper round (fp32, 2 cores). Ran here at one
+  thread per run, the Hopper and the HalfCheetah cells as two processes side by side: a FEDORA round took
+  about 20 s (up to 45 s while tests ran beside it, in the seed-0 runs with normalization), a FEDORA run
+  11-14 min, a centralized run about 3 min; about 55 min for the grid.
