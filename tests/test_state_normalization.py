@@ -5,6 +5,7 @@ the mean and std of the pooled data; clients train, the server evaluates and the
 from __future__ import annotations
 
 import io
+import json
 import logging
 from pathlib import Path
 
@@ -168,6 +169,37 @@ def test_batched_engine_trains_on_the_pooled_datas_mean_and_std(tmp_path, monkey
 )
 def test_unset_state_normalization_is_federated_on_the_users_own_data_only(settings, expected):
     assert load_config(settings=settings).state_normalization == expected
+
+
+@pytest.mark.parametrize("algorithm", ["centralized", "individual"])
+def test_a_baseline_on_the_users_own_files_trains_as_its_default_normalization_says(tmp_path, monkeypatch, algorithm):
+    """task offline without eval_env: the baselines read each client's own file, run unevaluated, and export;
+    centralized TD3-BC on the pooled data's mean and std (the default there), individual on raw states."""
+    clients = client_files(tmp_path / "owners")
+    bounds = {"action_low": list(LOW), "action_high": list(HIGH)}
+    config = data.write_config(tmp_path / "own.yaml", clients, algorithm=algorithm, **bounds)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(config)]) == 0
+    [run_dir] = list((tmp_path / "runs").iterdir())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["evaluated_online"] is False and summary["rounds"] == 2
+    exported = np.load(run_dir / "policy.npz")
+    if algorithm == "centralized":
+        mean, std = data.pooled_from_files(clients)
+        np.testing.assert_allclose(exported["observation_mean"], mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(exported["observation_std"], std, rtol=1e-9, atol=1e-9)
+    else:
+        assert "observation_mean" not in exported.files
+
+
+def test_d3rlpys_baselines_on_the_users_own_files_are_one_line(tmp_path, capsys, monkeypatch):
+    bounds = {"action_low": list(LOW), "action_high": list(HIGH)}
+    config = data.write_config(tmp_path / "own.yaml", client_files(tmp_path / "owners"), algorithm="cql", **bounds)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(config)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "'algorithm'" in error and "task offline" in error, error
+    assert not (tmp_path / "runs").exists()
 
 
 def test_centralized_td3_bc_normalizes_with_the_pooled_datas_mean_and_std(tmp_path, monkeypatch):

@@ -27,10 +27,10 @@ from common.data.transitions import TransitionDataset, load_npz
 from common.runs.config import ExperimentConfig, objective, offline_steps_per_round
 from common.runs.datasets import behaviour_returns, reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
+from common.runs.offline import load_client_datasets, run_task
 from common.runs.recorder import RunRecorder, export_policy
 from common.runs.rundir import client_levels_by_name
 from common.seeds import client_seed, evaluation_seed
-from common.tasks import get_task
 from common.tasks.base import EpisodeStats
 
 
@@ -38,16 +38,13 @@ def run_offline_baseline(
     config: ExperimentConfig, run_dir: Path, partition: Path, progress: Callable[[str], None] = print
 ) -> dict[str, Any]:
     torch.set_num_threads(config.torch_threads)
-    task = get_task(config.task)
+    task = run_task(config)
     spec = task.model_spec(config.hidden_sizes)
-    datasets = [load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)]
+    clients = clients_datasets(config, partition)
+    datasets = list(clients.values())
     pooled = config.algorithm != "individual"
     normalization = pooled_normalization(config, datasets)
-    named = (
-        {"pooled": TransitionDataset.concatenate(datasets)}
-        if pooled
-        else {client_name(i): d for i, d in enumerate(datasets)}
-    )
+    named = {"pooled": TransitionDataset.concatenate(datasets)} if pooled else clients
     if normalization is not None:
         named = {name: normalization.dataset(data) for name, data in named.items()}
     device = training_device(config.device)
@@ -64,7 +61,9 @@ def run_offline_baseline(
         )
         for name, data in named.items()
     }
-    steps = offline_steps_per_round(config)
+    # the user's own files: a client of their mean size; a built-in task: its transitions_per_client, as before
+    own_size = round(float(np.mean([len(d) for d in datasets]))) if config.client_datasets else None
+    steps = offline_steps_per_round(config, own_size)
     levels = client_levels_by_name(config)
     recorder = RunRecorder(
         run_dir,
@@ -81,7 +80,7 @@ def run_offline_baseline(
             learner.train(steps)
         is_last = server_round == config.rounds
         evaluation = None
-        if server_round % config.eval_every == 0 or is_last:
+        if task.evaluates_online and (server_round % config.eval_every == 0 or is_last):
             episodes = config.final_eval_episodes if is_last else config.eval_episodes
             evaluations = {
                 name: evaluate_actor(
@@ -113,11 +112,18 @@ def run_offline_baseline(
             for name, learner in list(learners.items())[:4]
         },
     )
-    assert evaluation is not None  # the last round always evaluates
+    assert evaluation is not None or not task.evaluates_online  # the last round evaluates where it can
     extra: dict[str, Any] = {"policies_evaluated": len(learners), "steps_per_round": steps}
     if by_level:
         extra["final_normalized_score_by_level"] = by_level
     return recorder.finish(evaluation, config.rounds, extra)
+
+
+def clients_datasets(config: ExperimentConfig, partition: Path) -> dict[str, TransitionDataset]:
+    """Each client's data by name: task offline's own files, else the built-in task's partition."""
+    if config.client_datasets:
+        return load_client_datasets(config)
+    return {client_name(i): load_npz(client_dataset_path(partition, i)) for i in range(config.num_clients)}
 
 
 def pooled_normalization(config: ExperimentConfig, datasets: list[TransitionDataset]) -> StateNormalization | None:

@@ -553,6 +553,11 @@ def _validate_offline(config: ExperimentConfig, require: typing.Callable[[bool, 
         "eval_env_kwargs",
         "reference_returns",
     )
+    require(
+        config.task != "offline" or config.algorithm not in D3RLPY_ALGORITHMS,
+        "algorithm",
+        f"not {config.algorithm} with task offline (d3rlpy's baselines read a built-in task's partition)",
+    )
     if config.task != "offline":
         for name in offline_only:
             require(
@@ -731,11 +736,12 @@ def local_steps(config: ExperimentConfig, dataset_size: int) -> int:
     return local_steps_per_round(config.local_epochs, config.batch_size, dataset_size)
 
 
-def offline_steps_per_round(config: ExperimentConfig) -> int:
-    """An offline baseline's steps per round: its budget spread over the rounds, else one client's K."""
+def offline_steps_per_round(config: ExperimentConfig, client_size: int | None = None) -> int:
+    """An offline baseline's steps per round: its budget spread over the rounds, else the K of a client of
+    ``client_size`` transitions (the clients' mean; a built-in task's ``transitions_per_client``)."""
     if config.offline_steps:
         return math.ceil(config.offline_steps / config.rounds)
-    return local_steps(config, config.transitions_per_client)
+    return local_steps(config, client_size or config.transitions_per_client)
 
 
 def data_dir(config: ExperimentConfig) -> Path:
