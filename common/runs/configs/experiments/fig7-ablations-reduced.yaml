@@ -1,0 +1,23 @@
+# Paper Fig. 7 on the 10-client Hopper setting (5 expert + 5 medium, TQC data), reduced to 150 rounds and 2
+# seeds: (a) FEDORA built up from Fed-A one component at a time; (b) one component removed at a time. The cells
+# are fig7-ablations.yaml's.
+name: fig7-ablations-reduced
+base: hopper-expert-medium
+set: {rounds: 150, eval_every: 10}
+cells:
+  - {name: fed-a, set: {algorithm: fed-a}}
+  - {name: +weighted-actor, set: {algorithm: fed-a, weighting: fedora}}
+  - {name: +optimistic-critic, set: {algorithm: fed-a, weighting: fedora, federate_critic: true, optimistic_critic: true}}
+  - {name: +proximal, set: {algorithm: fed-a, weighting: fedora, federate_critic: true, optimistic_critic: true,
+                            federated_proximal: 1.0, previous_proximal: 1.0}}
+  - {name: +decay (fedora), set: {algorithm: fedora}}
+  - {name: fedora -weighted-actor, set: {algorithm: fedora, weighting: dataset-size}}
+  - {name: fedora -optimistic-critic, set: {algorithm: fedora, optimistic_critic: false}}
+  - {name: fedora -proximal, set: {algorithm: fedora, federated_proximal: 0.0, previous_proximal: 0.0}}
+  - {name: fedora -decay, set: {algorithm: fedora, local_decay: false}}
+grid:
+  seed: [0, 1]
+note: >
+  Reduced from fig7-ablations (750 rounds, 4 seeds) to 150 rounds and 2 seeds, to say which of FEDORA's
+  components helps or hurts on this data. A 10-client batched round takes 12.4-14.7 s on the quiet 2-core
+  machine (fp32): about 35 min a run alone, 18 runs; each cell's seeds train together with --together 2.

@@ -1,0 +1,13 @@
+# Issue 29: halfcheetah, 5 expert + 5 medium clients of the TQC behaviour data (|D_i| = 5000, all 10 every round,
+# 20 local epochs: K = 380) at 200 rounds and 2 seeds: FEDORA against Fed-AC and centralized TD3-BC on the
+# same data.
+name: halfcheetah-200
+base: hopper-expert-medium
+set: {task: halfcheetah, rounds: 200, eval_every: 10}
+grid:
+  algorithm: [fedora, fed-ac, centralized]
+  seed: [0, 1]
+note: >
+  200 of the paper's 750 rounds, 10 clients (the paper's Fig. 2 has 50, 20 a round), 2 seeds, the paper's
+  hyper-parameters. A 10-client batched round takes about 13-15 s on the quiet 2-core machine (fp32), so
+  a federated run is about 45 min alone; run each cell's seeds together (--together 2).
