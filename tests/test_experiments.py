@@ -21,6 +21,7 @@ from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offl
 from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, packaged_note, plan_runs, run_state
 from common.runs.results import (
     INTERVAL_NOTE,
+    PRIVACY_NOTE,
     README_BLOCK,
     FinishedRun,
     cell_result,
@@ -229,6 +230,25 @@ def test_an_interval_needs_three_seeds_and_the_report_names_the_references():
     run.summary["behaviour_returns"] = {"expert": 3078.7, "medium": 985.6}
     stated = markdown({"title": "t", "command": "c", "made": "now", "cells": [cell_result("one", [run])]}, [])
     assert "100 = return 3078.7; the clients' behaviours: expert 3078.7, medium 985.6" in stated
+
+
+def test_a_dp_cell_reports_its_epsilon_at_its_delta_and_a_plain_cell_none():
+    references = {"random": 15.2, "expert": 3078.7}
+    noised, clipped, plain = (finished_runs([60.0, 70.0], references) for _ in range(3))
+    for run in noised:
+        run.summary["dp"] = {"epsilon": 295.04, "delta": 1e-5, "noise_multiplier": 1.0}
+    for run in clipped:
+        run.summary["dp"] = {"epsilon": None, "delta": 1e-5, "noise_multiplier": 0.0}
+    cells = [cell_result(name, runs) for name, runs in (("noised", noised), ("clipped", clipped), ("plain", plain))]
+    table = results_table(cells)
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in table.splitlines()[2:5]}
+    assert table.splitlines()[0].split(" | ")[-2] == "ε (δ)" and PRIVACY_NOTE in table
+    assert rows["noised"][-2] == "295 (1e-05)" and rows["clipped"][-2] == "none (1e-05)" and rows["plain"][-2] == ""
+    assert PRIVACY_NOTE not in results_table([cells[2]]) and "ε" not in results_table([cells[2]])
+    noised[1].summary["dp"] = {"epsilon": 22112.0, "delta": 1e-5, "noise_multiplier": 0.1}
+    warnings: list[str] = []
+    cell_result("mixed", noised, warnings.append)
+    assert any("different privacy budgets" in line for line in warnings)
 
 
 def test_a_later_report_states_the_note_of_the_packaged_experiment_its_runs_came_from():

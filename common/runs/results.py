@@ -42,6 +42,10 @@ INTERVAL_NOTE = (
     f"An IQM's 95% interval is printed only for {MIN_INTERVAL_SEEDS} seeds or more: with 2, the stratified "
     "bootstrap returns just the two values, [min, max]."
 )
+PRIVACY_NOTE = (
+    "ε: the client-level (ε, δ)-DP of the released policy after the run's rounds (summary.json `dp`, "
+    "dp-accounting's RDP accountant); none: clipped without noise, no guarantee; blank: no DP."
+)
 Warn = Callable[[str], None]
 
 
@@ -195,6 +199,11 @@ def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr)
         warn(f"cell {name}: its runs were normalized by different reference returns ({', '.join(references)})")
     result["reference_returns"] = finished[0].summary.get("reference_returns")
     result["behaviour_returns"] = finished[0].summary.get("behaviour_returns") or {}  # before it was recorded: {}
+    budgets = {json.dumps(run.summary.get("dp"), sort_keys=True) for run in finished}
+    if len(budgets) > 1:
+        warn(f"cell {name}: its runs report different privacy budgets ({', '.join(budgets)})")
+    if finished[0].summary.get("dp"):
+        result["privacy"] = {key: finished[0].summary["dp"][key] for key in ("epsilon", "delta")}
     if all(run.summary.get("reports_success") for run in finished):
         result["final_success_rate"] = stats({run.seed: float(run.summary["final_success_rate"]) for run in finished})
     levels = sorted(
@@ -328,13 +337,15 @@ def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
 def results_table(cells: list[dict[str, Any]]) -> str:
     """One row per cell (and per behaviour level of the individual baseline): scores over seeds."""
     success = any("final_success_rate" in cell for cell in cells)
+    private = any("privacy" in cell for cell in cells)
     header = ["cell", "seeds", "rounds", "final score", "best score", "final IQM [95% CI]"]
     header += ["final success"] if success else []
+    header += ["ε (δ)"] if private else []
     header += ["wall time / run"]
     rows = []
     for cell in cells:
         if "final_normalized_score" not in cell:
-            rows.append([cell["name"], "0 finished", "", "", "", ""] + ([""] if success else []) + [""])
+            rows.append([cell["name"], "0 finished"] + [""] * (len(header) - 2))
             continue
         row = [
             cell["name"],
@@ -347,6 +358,7 @@ def results_table(cells: list[dict[str, Any]]) -> str:
         row += (
             [_pm(cell["final_success_rate"], percent=True) if "final_success_rate" in cell else ""] if success else []
         )
+        row += [_budget(cell.get("privacy"))] if private else []
         row += [f"{cell['wall_time_s']['mean']:.0f} s"]
         rows.append(row)
         for level, scores in cell.get("by_level", {}).items():
@@ -359,12 +371,21 @@ def results_table(cells: list[dict[str, Any]]) -> str:
                     _pm(scores["best_normalized_score"]),
                     "",
                 ]
-                + ([""] if success else [])
-                + [""]
+                + [""] * (len(header) - 6)
             )
     table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
     few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
-    return table + (f"\n\n{INTERVAL_NOTE}" if few_seeds else "")
+    notes = ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
+    return table + "".join(f"\n\n{note}" for note in notes)
+
+
+def _budget(privacy: dict[str, Any] | None) -> str:
+    """A cell's ε at its δ; none where it clipped without noise; blank without DP."""
+    if privacy is None:
+        return ""
+    if privacy["epsilon"] is None:
+        return f"none ({privacy['delta']:g})"
+    return f"{privacy['epsilon']:.3g} ({privacy['delta']:g})"
 
 
 def _iqm(cell: dict[str, Any]) -> str:
