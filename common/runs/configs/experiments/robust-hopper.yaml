@@ -3,7 +3,7 @@
 # client-004; client-002..004.
 name: robust-hopper
 base: hopper-expert-medium
-set: {trim_fraction: 0.3}
+set: {rounds: 20, eval_every: 5, trim_fraction: 0.3}
 cells:
   - {name: clean, set: {}}
   - {name: scale-1, set: {attack: scale, attack_clients: [4]}}
@@ -18,6 +18,7 @@ grid:
   robust_aggregation: [none, norm-clip, trimmed-mean, median]
   seed: [0, 1]
 note: >
-  Not run here: 72 Hopper runs of 750 rounds (fig1-hopper's budget, about 3 h a run on 2 cores); reduce
-  rounds with --set for a first look. trim_fraction 0.3 cuts 3 of 10 per tail, so three attackers are
-  within the cut.
+  72 Hopper runs of 20 rounds (fig1-hopper's 750 would be about 3 h a run on 2 cores): a first look at what
+  an attack and a defence do, beside a clean run of the same horizon (clean FEDORA scored 38-49 at rounds
+  10-20 in fig1-hopper-reduced). A 10-client batched round takes 12.4-14.7 s on the quiet 2-core machine, so
+  the grid is about 5 h of it. trim_fraction 0.3 cuts 3 of 10 per tail, so three attackers are within the cut.
