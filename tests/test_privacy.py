@@ -1,5 +1,6 @@
-"""Client-level DP: the math is Flower's central-DP wrappers' (same inputs, same numbers), epsilon comes from the
-accountant, and DP runs end to end on the batched engine, Flower's simulation and separate processes."""
+"""Client-level DP: the math is Flower's central-DP wrappers' (same inputs, same numbers) except the adaptive rule
+for C, which is Andrew et al.'s; epsilon comes from the accountant; DP runs end to end on the batched engine,
+Flower's simulation and separate processes."""
 
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ from flwr.supercore.privacy_accounting import (
     SamplingMethod,
 )
 from flwr.supercore.privacy_accounting.rdp_accountant import RdpAccountant
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common.algorithm.learner import initial_vectors
 from common.algorithm.privacy import (
@@ -82,22 +85,48 @@ def test_the_average_without_noise_is_flowers_fixed_clipping_wrapper_on_fedavg()
     np.testing.assert_allclose(packed(REFERENCE) + mean, packed(parameters_to_ndarrays(flowers)), rtol=1e-5, atol=1e-6)
 
 
-def test_the_noise_is_flowers_stdv_and_the_adaptive_rule_moves_c_as_flowers_wrapper():
+def test_the_noise_is_flowers_stdv_and_its_adaptive_noise_split():
     assert noise_std(0.8, 1.5, 6) == compute_stdv(0.8, 1.5, 6)
     for z, m, stddev in ((0.5, 20, None), (1.0, 10, 1.0), (0.0, 5, None), (0.0, 5, 0.3)):
         expected_stddev, expected_z = compute_adaptive_noise_params(z, m, stddev)
         assert count_noise_std(z, m, stddev) == expected_stddev
         assert update_noise_multiplier(z, m, stddev) == pytest.approx(expected_z)
+
+
+def test_adaptive_clipping_moves_c_by_the_unclipped_fraction_as_andrew_et_al_where_flowers_wrapper_moves_it_away():
     vectors = client_vectors(5, seed=2)
+    updates = [packed(v) - packed(REFERENCE) for v in vectors]
+    norm = float(sorted(np.linalg.norm(u) for u in updates)[1]) * 1.001  # two updates at or below C, three above
+    _, unclipped = private_average(updates, norm, 0.0, 5, np.random.default_rng(0))
+    assert unclipped == 2
+    assert next_clipping_norm(norm, unclipped, 5, 0.5, 0.2) == pytest.approx(norm * math.exp(-0.2 * (2 / 5 - 0.5)))
     wrapper = DifferentialPrivacyServerSideAdaptiveClipping(
-        FedAvg(), noise_multiplier=0.0, num_sampled_clients=5, initial_clipping_norm=1.0
+        FedAvg(), noise_multiplier=0.0, num_sampled_clients=5, initial_clipping_norm=norm
     )  # no noise on the count
     wrapper.current_round_params = [a.copy() for a in REFERENCE]
     wrapper.aggregate_fit(1, fit_results(vectors), [])
-    _, clipped = private_average(
-        [packed(v) - packed(REFERENCE) for v in vectors], 1.0, 0.0, 5, np.random.default_rng(0)
-    )
-    assert next_clipping_norm(1.0, clipped, 5, 0.5, 0.2) == pytest.approx(wrapper.clipping_norm, rel=1e-12)
+    # Flower 1.42 counts the clipped updates where Andrew et al. count those at or below C, so its C moves the
+    # other way (here down, though most updates were clipped). Should this fail, Flower has changed its rule,
+    # and its wrapper's C can be the reference again.
+    assert wrapper.clipping_norm == pytest.approx(norm * math.exp(-0.2 * (3 / 5 - 0.5)), rel=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(min_value=1e-3, max_value=1e3),
+    st.floats(min_value=1e-3, max_value=1e3),
+    st.sampled_from([0.25, 0.5, 0.75]),
+    st.integers(0, 2**32 - 1),
+)
+def test_adaptive_clipping_settles_at_the_target_quantile_of_the_norms_from_any_start(
+    start_norm, scale, quantile, seed
+):
+    norms = np.random.default_rng(seed).uniform(1.0, 3.0, 40) * scale  # a round's 40 update norms
+    clipping_norm = start_norm
+    for _ in range(400):
+        clipping_norm = next_clipping_norm(clipping_norm, float(np.sum(norms <= clipping_norm)), 40, quantile, 0.2)
+    below = np.mean(norms <= clipping_norm)
+    assert abs(below - quantile) <= 0.1, (clipping_norm / scale, below)
 
 
 def test_epsilon_is_the_rdp_accountants_at_half_the_noise_multiplier_under_replace_one():

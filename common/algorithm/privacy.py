@@ -5,8 +5,10 @@ The math of Flower's central-DP wrappers (``DifferentialPrivacyServerSideFixedCl
 each reply's update u_i = theta_i - theta_fed (actor and, when federated, critic: one vector, one norm) is
 clipped to C, the clipped updates are averaged with equal weights 1/m, and N(0, (z C / m)^2) noise is added
 to every coordinate, m being the clients sampled in the round. Adaptive clipping moves C geometrically
-towards the ``target_quantile`` of the update norms from a noised count of clipped updates. Tests check each
-function against Flower's own on the same inputs.
+towards the ``target_quantile`` of the update norms from a noised count of the updates at or below C, as
+Andrew et al. do. There it differs from Flower 1.42, whose wrappers count the clipped updates instead and so
+drive C away from the quantile (:func:`next_clipping_norm`). Tests check every other function against
+Flower's own on the same inputs.
 
 J_i and |D_i| are *left out of the weights*: the noise is calibrated to equal weights, and a weight from a
 client's own J_i or |D_i| would let one client's data move the average by more than C / m. They still
@@ -41,7 +43,7 @@ def noise_std(noise_multiplier: float, clipping_norm: float, sampled_clients: in
 
 
 def count_noise_std(noise_multiplier: float, sampled_clients: int, clipped_count_stddev: float | None) -> float:
-    """sigma_b of the noise on the count of clipped updates; unset: m / 20 with noise, 0 without (Flower's)."""
+    """sigma_b of the noise on the count of unclipped updates; unset: m / 20 with noise, 0 without (Flower's)."""
     if clipped_count_stddev is not None:
         return clipped_count_stddev
     return sampled_clients / 20 if noise_multiplier > 0 else 0.0
@@ -62,10 +64,13 @@ def update_noise_multiplier(noise_multiplier: float, sampled_clients: int, clipp
 
 
 def next_clipping_norm(
-    clipping_norm: float, noised_clipped_count: float, replies: int, target_quantile: float, learning_rate: float
+    clipping_norm: float, noised_unclipped_count: float, replies: int, target_quantile: float, learning_rate: float
 ) -> float:
-    """C <- C exp(-lr (clipped fraction - target quantile)), the fraction from a noised count (Flower's rule)."""
-    return clipping_norm * math.exp(-learning_rate * (noised_clipped_count / replies - target_quantile))
+    """C <- C exp(-lr (b - gamma)), b the noised fraction of updates at or below C: Andrew et al. (2021), as TF
+    Privacy's ``QuantileEstimatorQuery``, so C tracks the gamma-quantile of the update norms. Flower 1.42's
+    adaptive-clipping wrappers put the clipped fraction where b goes, which moves C away from the quantile: from
+    below every norm, C shrinks by exp(-lr gamma) a round towards 0 (docs/robustness.md)."""
+    return clipping_norm * math.exp(-learning_rate * (noised_unclipped_count / replies - target_quantile))
 
 
 def private_average(
@@ -77,11 +82,11 @@ def private_average(
 ) -> tuple[np.ndarray, int]:
     """The DP average update: mean of the updates clipped to C, plus N(0, (z C / m)^2) per coordinate (as
     Flower's wrapper: the mean is over the replies, the noise over the m sampled). Returns it and how many
-    updates were clipped."""
+    updates were at or below C (left unclipped), the count adaptive clipping moves C by."""
     clipped = [clip_update(np.asarray(update, dtype=np.float64), clipping_norm) for update in updates]
     mean = np.mean([update for update, _ in clipped], axis=0)
     noise = rng.normal(0.0, noise_std(noise_multiplier, clipping_norm, sampled_clients), mean.shape)
-    return mean + noise, sum(bit for _, bit in clipped)
+    return mean + noise, sum(not scaled for _, scaled in clipped)
 
 
 def epsilon(noise_multiplier: float, rounds: int, num_clients: int, sampled_clients: int, delta: float) -> float:

@@ -129,7 +129,7 @@ class ExperimentConfig:
     dp: str = "none"  # none | fixed | adaptive clipping
     dp_noise_multiplier: float = 0.0  # z: noise std z C / m on the average; 0 = clipping only, no guarantee
     dp_clipping_norm: float = 1.0  # C on each update's norm (adaptive: its initial value)
-    dp_target_quantile: float = 0.5  # adaptive: the fraction of updates C should clip
+    dp_target_quantile: float = 0.5  # adaptive: the quantile of the update norms C tracks (0.5: the median)
     dp_clip_lr: float = 0.2  # adaptive: C's geometric learning rate
     dp_clipped_count_stddev: float | None = None  # adaptive: noise on the clipped count; None = m / 20 (Flower's)
     dp_delta: float = 1e-5  # epsilon is reported at this delta

@@ -99,12 +99,12 @@ class Aggregation:
         if config.dp == "adaptive":
             noise_multiplier = update_noise_multiplier(noise_multiplier, sampled, config.dp_clipped_count_stddev)
         used_norm = self.clipping_norm
-        mean, clipped = private_average(updates, used_norm, noise_multiplier, sampled, rng)
+        mean, unclipped = private_average(updates, used_norm, noise_multiplier, sampled, rng)
         if config.dp == "adaptive":
             stddev = count_noise_std(config.dp_noise_multiplier, sampled, config.dp_clipped_count_stddev)
             self.clipping_norm = next_clipping_norm(
                 used_norm,
-                float(rng.normal(clipped, stddev)),
+                float(rng.normal(unclipped, stddev)),
                 len(updates),
                 config.dp_target_quantile,
                 config.dp_clip_lr,
