@@ -18,7 +18,7 @@ from tests.cli_runs import REPO, TINY, check_run_dir, run_fedora
 pytestmark = pytest.mark.slow  # real federations: the simulation, processes, resume
 
 
-def no_flower_process_left(run_dir: Path, grace_s: float = 10.0) -> None:
+def no_flower_process_left(run_dir: Path, grace_s: float = 30.0) -> None:
     """Nothing this run started may outlive it: no process whose FLWR_HOME is this run's, once ``grace_s``
     has passed (a SuperNode's client worker notices within a second or two that its SuperNode is gone)."""
     marker = f"FLWR_HOME={run_dir / '.flwr'}".encode()

@@ -53,7 +53,9 @@ def tiny_config(tmp_path: Path, rounds: int, clients: int = 3):
             "batch_size=64",
             "eval_episodes=1",
             "final_eval_episodes=1",
-            "round_timeout_s=120",  # a tiny round takes seconds; under the suite's load its fits took over 45 s
+            # A tiny round takes seconds, but under the suite's load a round's fits took over 120 s (the messages then
+            # expire and the round loses every client); a dead client is dropped by its missed heartbeats sooner.
+            "round_timeout_s=300",
             f"data_dir={tmp_path / 'data'}",
             f"output_dir={tmp_path / 'runs'}",
         ],
