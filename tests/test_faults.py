@@ -199,8 +199,9 @@ def test_the_superlink_speaks_only_tls_and_every_process_stops_when_fedora_dies(
         marker = f"FLWR_HOME={run_dir / '.flwr'}".encode() + b"\0"
         assert len(marked_processes(marker)) >= 3  # SuperLink, flwr run, the simulation and Ray's
         os.kill(fedora.pid, sig)
-        fedora.wait(timeout=60)
-        wait_until(lambda: not marked_processes(marker), 60, "every process of the run to stop")
+        fedora.wait(timeout=120)
+        # Seconds on a quiet machine; the suite on a slow host failed this case, its processes gone when checked later.
+        wait_until(lambda: not marked_processes(marker), 180, "every process of the run to stop")
 
 
 def speaks_only_tls_with_a_ca_only_its_user_can_read(tmp_path: Path, run_dir: Path) -> None:
