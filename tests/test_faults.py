@@ -67,17 +67,36 @@ def metrics(run_dir: Path) -> list[dict]:
     return list(csv.DictReader(path.open())) if path.is_file() else []
 
 
-def wait_until(condition, timeout_s: float, what: str) -> None:
+def wait_until(condition, timeout_s: float, what: str, logs: Path | None = None) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if condition():
             return
         time.sleep(0.5)
-    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}" + log_tails(logs))
+
+
+def log_tails(log_dir: Path | None, lines: int = 15) -> str:
+    """The end of every process log and metrics.csv in ``log_dir``: what a timed-out wait needs to be diagnosed."""
+    if log_dir is None:
+        return ""
+    paths = [p for p in [*sorted(log_dir.glob("*.log")), log_dir / "metrics.csv"] if p.is_file()]
+    tails = [
+        f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-lines:]) for p in paths if p.is_file()
+    ]
+    return "\n" + "\n".join(tails)
+
+
+def client_with_state(state_dir: Path, num_clients: int) -> int | None:
+    """The first client whose state is on disk, i.e. one that has finished a round."""
+    for i in range(num_clients):
+        if any(state_dir.glob(f"*/client-{i:03d}.pt")):
+            return i
+    return None
 
 
 def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
-    config = tiny_config(tmp_path, rounds=5)
+    config = tiny_config(tmp_path, rounds=6)
     partition = ensure_partition(config, progress=lambda _: None)
     run_dir = tmp_path / "run"
     config_file = write_resolved_config(run_dir, config)
@@ -96,32 +115,44 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
                 flwr_run_command(app, {"config-file": str(config_file), "run-dir": str(run_dir)}),
                 flower_env(federation.flwr_home),
             )
-            # Under load client-002 can miss round 1 (round_timeout_s): kill it once it has state on disk.
+            # Under load a SuperNode can register late or miss a round (round_timeout_s): the one killed is the
+            # first whose state is on disk once a round is recorded.
             wait_until(
-                lambda: len(metrics(run_dir)) >= 1 and any(state_dir.glob("*/client-002.pt")),
+                lambda: len(metrics(run_dir)) >= 1 and client_with_state(state_dir, config.num_clients) is not None,
                 DEADLINE_S,
-                "a round with client-002",
+                "a round recorded and a client's state on disk",
+                run_dir,
             )
-            group.stop(nodes[2], signal.SIGKILL)  # crash: no goodbye to the SuperLink
+            victim = client_with_state(state_dir, config.num_clients)
+            assert victim is not None
+            name = f"client-{victim:03d}"
+            group.stop(nodes[victim], signal.SIGKILL)  # crash: no goodbye to the SuperLink
             killed_after = len(metrics(run_dir))
-            wait_until(lambda: len(metrics(run_dir)) >= killed_after + 1, DEADLINE_S, "a round without client-002")
+
+            # Lost: sampled and timed out (named in dropped_clients) or, once the SuperLink has deregistered its
+            # node, no longer sampled (its columns empty); either way the round goes on with the other two.
+            def lost_rounds() -> list[dict]:
+                return [
+                    r
+                    for r in metrics(run_dir)[killed_after:]
+                    if name in r["dropped_clients"] or not r.get(f"local_decay/{name}")
+                ]
+
+            wait_until(lambda: bool(lost_rounds()), DEADLINE_S, f"a round without {name}", run_dir)
             run_key = json.loads((run_dir / "run.json").read_text())["run_key"]
-            rounds_before_restart = torch.load(state_dir / run_key / "client-002.pt", weights_only=True)["rounds_done"]
-            start_supernode(group, federation, 2, node_config_for(config, partition, 2, state_dir))
-            wait_until(lambda: (run_dir / "summary.json").is_file(), DEADLINE_S, "the end of the run")
+            rounds_before_restart = torch.load(state_dir / run_key / f"{name}.pt", weights_only=True)["rounds_done"]
+            start_supernode(group, federation, victim, node_config_for(config, partition, victim, state_dir))
+            wait_until(lambda: (run_dir / "summary.json").is_file(), DEADLINE_S, "the end of the run", run_dir)
             assert runner.wait(timeout=60) == 0
     finally:
         group.stop_all()
     rows = metrics(run_dir)
-    assert [int(r["round"]) for r in rows] == list(range(1, 6))
-    # Lost: sampled and timed out (named in dropped_clients) or, once the SuperLink has deregistered its node,
-    # no longer sampled (its columns empty); either way the round goes on with the other two.
-    lost_rounds = [r for r in rows[1:] if "client-002" in r["dropped_clients"] or not r.get("local_decay/client-002")]
-    assert lost_rounds, "the lost client must be visible in metrics.csv"
-    assert all(int(r["clients_used"]) == 2 for r in lost_rounds)
-    rejoined = [r for r in rows[rows.index(lost_rounds[-1]) + 1 :] if r.get("local_decay/client-002")]
-    assert rejoined, "client-002 must take part again after its restart"
-    final_state = torch.load(state_dir / run_key / "client-002.pt", weights_only=True)
+    assert [int(r["round"]) for r in rows] == list(range(1, 7))
+    lost = lost_rounds()
+    assert all(int(r["clients_used"]) == 2 for r in lost)
+    rejoined = [r for r in rows[rows.index(lost[0]) + 1 :] if r.get(f"local_decay/{name}")]
+    assert rejoined, f"{name} must take part again after its restart"
+    final_state = torch.load(state_dir / run_key / f"{name}.pt", weights_only=True)
     # It resumed from its own disk: its round counter continued instead of starting over.
     assert final_state["rounds_done"] == rounds_before_restart + len(rejoined)
     assert final_state["rounds_done"] > len(rejoined)
