@@ -337,15 +337,16 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     assert results_table(json.loads((report_out / "results.json").read_text())["cells"]) in made.stdout
 
 
-def test_every_results_table_in_the_readme_is_the_one_its_committed_results_make():
+def test_every_results_table_in_the_readme_and_docs_is_the_one_its_committed_results_make():
     root = Path(__file__).resolve().parents[1]
-    blocks = list(README_BLOCK.finditer((root / "README.md").read_text()))
-    assert blocks, "the README shows results through `fedora report --readme README.md` blocks"
-    for block in blocks:
-        results = json.loads((root / block["dir"] / "results.json").read_text())
-        assert block["body"] == readme_block(results), (
-            f"README block {block['dir']}: run `fedora report ... --readme README.md`"
-        )
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    assert list(README_BLOCK.finditer(pages[0].read_text())), "the README shows results through report blocks"
+    for page in pages:
+        for block in README_BLOCK.finditer(page.read_text()):  # DIR is relative to the page, as --readme reads it
+            results = json.loads((page.parent / block["dir"] / "results.json").read_text())
+            assert block["body"] == readme_block(results), (
+                f"{page.name} block {block['dir']}: run `fedora report ... --readme {page.relative_to(root)}`"
+            )
 
 
 @pytest.mark.slow
