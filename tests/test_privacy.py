@@ -192,21 +192,28 @@ def test_dp_end_to_end_on_the_batched_engine_bounds_each_round_and_reports_epsil
 
 
 @pytest.mark.slow
-def test_dp_and_an_attacker_run_through_flowers_simulation_as_on_the_batched_engine(tmp_path):
+def test_dp_and_an_attacker_run_through_flowers_simulation_and_separate_processes_as_on_the_batched_engine(tmp_path):
     # The noise is added on the server's side of a round (common/runs/server.py), which a simulation and a
-    # deployment (--processes, SuperNodes) share: what differs is only how the replies arrive. One run holds
-    # both an attacker's reply (made on the client's side) and DP, since a Flower run costs minutes here.
+    # deployment (--processes: a SuperLink and SuperNodes) share: what differs is only how the replies arrive.
+    # One run holds both an attacker's reply (made on the client's side) and DP, since a Flower run costs minutes.
     attack = {"attack": "sign-flip", "attack_clients": "[0]", "attack_policy_value": 50}
     settings = [item for key, value in {**DP, **attack, "rounds": 1}.items() for item in ("--set", f"{key}={value}")]
-    checkpoints = []
-    for engine in ("flower", "batched"):
-        _, run_dir = run_fedora(tmp_path / engine, *settings, "--set", f"engine={engine}")
+    runtimes = {
+        "simulation": ["--set", "engine=flower"],
+        "processes": ["--set", "engine=flower", "--processes"],
+        "batched": ["--set", "engine=batched"],
+    }
+    checkpoints = {}
+    for runtime, extra in runtimes.items():
+        _, run_dir = run_fedora(tmp_path / runtime, *settings, *extra)
         summary = check_run_dir(run_dir, rounds=1)
-        assert summary["dp"]["epsilon"] == pytest.approx(epsilon(0.5, 1, 2, 2, 1e-5))
-        checkpoints.append(torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True))
+        assert summary["dp"]["epsilon"] == pytest.approx(epsilon(0.5, 1, 2, 2, 1e-5)), runtime
+        checkpoints[runtime] = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=True)
         (row,) = csv.DictReader((run_dir / "metrics.csv").open())
         assert float(row["actor_weight/client-000"]) == pytest.approx(0.5)  # J_i and |D_i| left out
         assert float(row["policy_value/client-000"]) == 50.0  # the attacker's inflated J_i reached the server
         assert float(row["policy_value/client-001"]) != 50.0
-    for name in ("actor", "critic"):  # the server's noise is seeded by the seed and the round
-        assert (checkpoints[0][name] - checkpoints[1][name]).abs().max() <= 1e-5, name
+    for runtime in ("simulation", "processes"):  # the server's noise is seeded by the seed and the round
+        for name in ("actor", "critic"):
+            difference = (checkpoints[runtime][name] - checkpoints["batched"][name]).abs().max()
+            assert difference <= 1e-5, (runtime, name)
