@@ -14,5 +14,7 @@ cells:
 grid:
   seed: [0, 1]
 note: >
-  Not run here: 12 TurtleBot runs of 100 rounds. With all 20 clients every round and replace-one accounting,
-  100 rounds at z = 1.0 give a large epsilon (see docs/robustness.md); the table shows the score it costs.
+  12 TurtleBot runs of 100 rounds; trained together (--together 12) they take about 1.3 h of a quiet 2-core
+  machine (8 of them took 30 s a round with 2 threads on the AMD EPYC). With all 20 clients every round and
+  replace-one accounting, 100 rounds at z = 1.0 give a large epsilon (see docs/robustness.md); the table shows
+  the score it costs.
