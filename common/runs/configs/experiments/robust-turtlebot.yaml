@@ -21,5 +21,7 @@ note: >
   9 cells x 4 rules x 2 seeds = 72 TurtleBot runs of 50 rounds, half of fig5-turtlebot's 100: there, clean
   FEDORA's mean score was 81 at round 40, 84 at 50 and 92 at 100, so 50 rounds show what an attack and a
   defence do to a federation that has converged, at half the cost. The runs share a model and an objective:
-  --together trains them as one computation. trim_fraction 0.2 cuts 4 of 20 per tail, so three attackers
+  --together trains them as one computation: run it with --together 12, so that each group of 12 finishes
+  within a sitting (on the AMD EPYC a group took 47 s a round with 2 threads alone, 85-92 s with 1 thread
+  beside another grid: 40-75 min for 50 rounds). trim_fraction 0.2 cuts 4 of 20 per tail, so three attackers
   are within the cut.
