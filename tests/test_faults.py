@@ -81,9 +81,7 @@ def log_tails(log_dir: Path | None, lines: int = 15) -> str:
     if log_dir is None:
         return ""
     paths = [p for p in [*sorted(log_dir.glob("*.log")), log_dir / "metrics.csv"] if p.is_file()]
-    tails = [
-        f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-lines:]) for p in paths if p.is_file()
-    ]
+    tails = [f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-lines:]) for p in paths]
     return "\n" + "\n".join(tails)
 
 
