@@ -19,7 +19,7 @@ from common.data.transitions import DatasetError
 from common.tasks import get_task
 from common.tasks.citylearn import ACTION_DIM, BEHAVIOURS_DIR, CITYLEARN, TRAINED_LEVELS, load_manifest, week_returns
 from common.tasks.citylearn.district import ENV_ID, EPISODE_HOURS, WEEKS
-from fedora_tools.citylearn_behaviours import LEVEL_FRACTIONS, choose_levels
+from fedora_tools.citylearn_behaviours import IDLE_RETURN, LEVEL_FRACTIONS, choose_levels
 
 pytestmark = pytest.mark.xdist_group("test_citylearn")  # one pytest worker: its tests share the environment
 
@@ -66,7 +66,7 @@ def test_the_reward_is_the_grid_import_saved_against_idle_stores(env):
     """Charging every store fully at once costs import (r < 0 that hour); random control loses over a week."""
     rewards, _, _ = run_week(env, lambda _: np.ones(ACTION_DIM), week=26)
     assert rewards[0] < 0
-    random_week = week_returns(None, [26], seed=3)
+    random_week = week_returns(citylearn_task.level_policy("random", np.random.default_rng(3)), [26], seed=3)
     assert random_week.shape == (1,) and random_week[0] < 0
 
 
@@ -94,33 +94,30 @@ RETURNS = st.lists(st.floats(min_value=-5000, max_value=5000), min_size=1, max_s
 
 
 @settings(max_examples=200, deadline=None)
-@given(RETURNS, RETURNS, st.floats(min_value=-5000, max_value=5000))
-def test_levels_are_the_best_policy_and_the_sampled_checkpoints_nearest_75_and_25_percent(
-    deterministic, sampled, random_return
-):
-    records = [
-        [{"step": 1000 * (i + 1), "return_mean": value} for i, value in enumerate(returns)]
-        for returns in (deterministic, sampled)
-    ]
-    best = max(deterministic)
-    if best <= random_return:
-        with pytest.raises(ValueError, match="not above random"):
-            choose_levels(*records, random_return)
+@given(RETURNS)
+def test_levels_are_the_best_policy_and_the_checkpoints_nearest_75_and_25_percent_of_the_way_from_idle(returns):
+    records = [{"step": 1500 * (i + 1), "return_mean": value} for i, value in enumerate(returns)]
+    best = max(returns)
+    if best <= IDLE_RETURN:
+        with pytest.raises(ValueError, match="not above idle"):
+            choose_levels(records)
         return
-    chosen = choose_levels(*records, random_return)
+    chosen = choose_levels(records)
     assert chosen["expert"]["return_mean"] == best
     for level, fraction in LEVEL_FRACTIONS.items():
-        assert chosen[level] in records[1]
-        distance = abs((chosen[level]["return_mean"] - random_return) / (best - random_return) - fraction)
-        assert all(distance <= abs((r - random_return) / (best - random_return) - fraction) + 1e-12 for r in sampled)
+        assert chosen[level] in records
+        distance = abs(chosen[level]["return_mean"] / best - fraction)
+        assert all(distance <= abs(r / best - fraction) + 1e-12 for r in returns)
 
 
-def test_committed_levels_are_at_the_papers_fractions_of_the_best():
-    references = CITYLEARN.reference_returns(Path())
-    assert references[1] > references[0]
+def test_committed_levels_are_at_the_papers_fractions_of_the_way_from_idle_to_the_best():
+    """The data levels leave headroom: High and Low above idle stores, the expert clearly above both."""
+    assert CITYLEARN.reference_returns(Path()) == (0.0, load_manifest("expert")["return_mean"])
+    returns = {level: load_manifest(level)["return_mean"] for level in CITYLEARN.levels}
+    assert returns["expert"] > returns["high"] > returns["low"] > returns["idle"] == 0.0 > returns["random"]
     normalized = {level: load_manifest(level)["normalized"] for level in CITYLEARN.levels}
-    assert normalized["random"] == pytest.approx(0.0) and normalized["expert"] == pytest.approx(100.0)
-    assert 55 <= normalized["high"] <= 95 and 10 <= normalized["low"] <= 45 and normalized["high"] > normalized["low"]
+    assert normalized["idle"] == 0.0 and normalized["expert"] == pytest.approx(100.0)
+    assert 55 <= normalized["high"] <= 90 and 10 <= normalized["low"] <= 45
     for level in TRAINED_LEVELS:
         manifest = load_manifest(level)
         assert manifest["weeks"] == WEEKS and manifest["citylearn"] == citylearn_task.citylearn_version()

@@ -66,6 +66,7 @@ def add_data_commands(subparsers) -> None:
     export.add_argument("--run-dir", type=Path, default=None, help="the training run (default: as train-behaviour)")
     export.add_argument("--out", type=Path, default=None, help=f"default: {BEHAVIOURS_DIR}")
     export.add_argument("--episodes", type=positive_int, default=20, help="fresh episodes measuring each level")
+    export.add_argument("--no-progress", action="store_true", help="no progress lines")
     export.set_defaults(handler=handle_export_behaviour)
 
     _add_build_commands(subparsers)
@@ -135,7 +136,7 @@ def train_citylearn_behaviours(args) -> int:
     if args.handler is handle_train_behaviour:
         config = CityLearnSACConfig(seed=args.seed, total_steps=args.total_steps or CityLearnSACConfig.total_steps)
         train_sac(config, run_dir, progress=not args.no_progress)
-    for path in export_levels(run_dir):
+    for path in export_levels(run_dir, progress=not args.no_progress):
         manifest = json.loads(path.read_text())
         print(
             f"{path}: return {manifest['return_mean']:.1f} ± {manifest['return_std']:.1f} kWh saved a week, "

@@ -14,7 +14,7 @@ from common.runs.compare import plot_compared_runs
 from common.runs.config import ConfigError, ExperimentConfig
 from common.tasks import available_tasks, get_task
 from common.tasks.base import evaluate_behaviour, normalized_score
-from common.tasks.citylearn import CityLearnTask
+from common.tasks.citylearn import TRAINED_LEVELS, CityLearnTask
 from common.tasks.citylearn import load_manifest as load_citylearn_manifest
 from common.tasks.citylearn import load_payload as load_citylearn_payload
 from common.tasks.mujoco import MujocoTask
@@ -155,7 +155,7 @@ def print_citylearn_behaviours(task: CityLearnTask) -> None:
     references = task.reference_returns(Path())
     for level in task.levels:
         manifest = load_citylearn_manifest(level)
-        if level != task.random_level:
+        if level in TRAINED_LEVELS:
             load_citylearn_payload(level)  # the policy itself is there and readable, not just its manifest
         steps = f", SAC step {manifest['env_steps']}" if "env_steps" in manifest else ""
         print(

@@ -3,7 +3,7 @@
 # epochs a round (K = 20 * floor(5000 / 256) = 380 local steps), 150 rounds. The environment is CityLearn's
 # 2020 district (9 buildings) under one central controller of its 16 thermal stores, one week an episode; the
 # return is the kWh of grid import saved against idle stores (common/tasks/citylearn/env.py; docs/tasks.md "CityLearn").
-# Normalized score: 0 = uniform random actions, 100 = the best SAC checkpoint (common/tasks/citylearn/behaviours/).
+# Normalized score: 0 = every store idle, 100 = the best SAC checkpoint (common/tasks/citylearn/behaviours/).
 name: citylearn-fedora
 task: citylearn
 algorithm: fedora

@@ -1,13 +1,15 @@
 """The paper's CityLearn task (appendix, Fig. 11): a central controller of a 9-building district's thermal stores.
 
 :mod:`.env` is the environment (``fedora/CityLearn-v0``: episodes, spaces and reward; imported, with
-CityLearn, only when one is made). The behaviour levels
-follow the paper's NeoRL data, "collected by a SAC policy trained to 75 % and 25 % of the best performance":
-``high`` and ``low`` are SAC checkpoints acting as SAC acted while it trained (sampling its tanh-Gaussian
-policy), chosen so that, so acting, they reach about 75 % and 25 % of the way from ``random`` (uniform
-actions, normalized score 0) to ``expert``, the best deterministic policy SAC reached (score 100). They are
-committed under ``behaviours/`` with manifests (made by ``fedora data train-behaviour citylearn``); their
-returns and the references are means over the year's 52 weeks, one episode each.
+CityLearn, only when one is made). The behaviour levels follow the paper's NeoRL data, "collected by a SAC
+policy trained to 75 % and 25 % of the best performance", placed on the return between ``idle`` (every store
+left idle, normalized score 0) and ``expert`` (the best deterministic policy SAC reached, score 100): ``high``
+and ``low`` are the SAC checkpoints nearest 75 % and 25 % of that way. Idle is the weak end because doing
+nothing is what a controller must beat: uniform random charging (``random``) loses about 2 000 kWh a week, so
+levels placed from random put both data levels below idle, and every method learnt to leave the stores idle.
+Every trained level acts deterministically (SAC's mean action), as it collects data. They are committed under
+``behaviours/`` with manifests (made by ``fedora data train-behaviour citylearn``); their returns and the
+references are means over the year's 52 weeks, one episode each.
 """
 
 from __future__ import annotations
@@ -24,14 +26,13 @@ import torch
 
 from common.data.provenance import file_sha256, files_sha256
 from common.data.transitions import DatasetError
-from common.tasks.actors import ExploringActor, actor_from_payload
+from common.tasks.actors import actor_from_payload
 from common.tasks.base import BehaviourPolicy, Task
 from common.tasks.citylearn.district import DATASET_DIR, ENV_ID, WEEKS
 
-CITYLEARN_LEVELS = ("expert", "high", "low", "random")
+CITYLEARN_LEVELS = ("expert", "high", "low", "idle", "random")
 TRAINED_LEVELS = ("expert", "high", "low")
 BEHAVIOURS_DIR = Path(__file__).resolve().parent / "behaviours"
-SAMPLED_LEVELS = ("high", "low")  # act by sampling SAC's policy; expert acts deterministically
 ACTION_DIM = 16  # 9 chilled-water + 7 domestic-hot-water stores (checked against the environment in the tests)
 
 
@@ -75,24 +76,15 @@ def load_payload(level: str, behaviours_dir: Path = BEHAVIOURS_DIR) -> dict:
         raise DatasetError(f"{path}: not a readable behaviour actor ({type(error).__name__}: {error})") from None
 
 
-def sampling_policy(
-    payload: dict, rng: np.random.Generator, path: Path | str = "payload"
-) -> Callable[[np.ndarray], np.ndarray]:
-    """obs batch -> actions sampled from the snapshot's tanh-Gaussian policy, noise drawn from ``rng``."""
-    actor = ExploringActor(payload, Path(path))
-    return lambda observations: np.stack([actor(o, rng.standard_normal(ACTION_DIM)) for o in observations])
-
-
 def level_policy(
     level: str, rng: np.random.Generator, behaviours_dir: Path = BEHAVIOURS_DIR
 ) -> Callable[[np.ndarray], np.ndarray]:
     """obs batch -> action batch of a level as it collects data (see the module docstring)."""
     if level == "random":
         return lambda observations: rng.uniform(-1.0, 1.0, (len(observations), ACTION_DIM)).astype(np.float32)
-    payload = load_payload(level, behaviours_dir)
-    if level in SAMPLED_LEVELS:
-        return sampling_policy(payload, rng, behaviours_dir / f"{level}.pt")
-    return actor_from_payload(payload)
+    if level == "idle":
+        return lambda observations: np.zeros((len(observations), ACTION_DIM), dtype=np.float32)
+    return actor_from_payload(load_payload(level, behaviours_dir))
 
 
 class CityLearnBehaviour:
@@ -109,22 +101,21 @@ class CityLearnBehaviour:
 
 
 def week_returns(
-    act: Callable[[np.ndarray], np.ndarray] | None,
+    act: Callable[[np.ndarray], np.ndarray],
     weeks: list[int] | range = range(WEEKS),
     seed: int = 0,
     envs: list[gym.Env] | None = None,
 ) -> np.ndarray:
-    """Each week's return under ``act`` (obs batch -> action batch; None: uniform random actions seeded with
-    ``seed``), the weeks stepped side by side so an actor runs on batches; ``envs`` (one per week, reused
+    """Each week's return under ``act`` (obs batch -> action batch, e.g. :func:`level_policy`), reset with
+    ``seed``, the weeks stepped side by side so an actor runs on batches; ``envs`` (one per week, reused
     across calls) saves building them."""
     own = envs is None
     if envs is None:
         envs = [gym.make(ENV_ID) for _ in weeks]
     observations = np.stack([env.reset(seed=seed, options={"week": week})[0] for env, week in zip(envs, weeks)])
-    rng = np.random.default_rng(seed)
     returns, done = np.zeros(len(envs)), False
     while not done:
-        actions = rng.uniform(-1.0, 1.0, (len(envs), ACTION_DIM)) if act is None else act(observations)
+        actions = act(observations)
         steps = [env.step(action) for env, action in zip(envs, actions)]
         observations = np.stack([step[0] for step in steps])
         returns += [float(step[1]) for step in steps]
@@ -155,7 +146,7 @@ class CityLearnTask(Task):
         return provenance
 
     def reference_returns(self, cache_dir: Path) -> tuple[float, float]:
-        """(random, expert) from the committed manifests, refused when measured with another CityLearn."""
+        """(idle, expert) from the committed manifests, refused when measured with another CityLearn."""
         returns = []
         for level in (self.random_level, self.expert_level):
             manifest = load_manifest(level)
@@ -172,4 +163,4 @@ class CityLearnTask(Task):
         return {level: float(load_manifest(level)["return_mean"]) for level in dict.fromkeys(levels)}
 
 
-CITYLEARN = CityLearnTask("citylearn", ENV_ID, CITYLEARN_LEVELS, expert_level="expert", random_level="random")
+CITYLEARN = CityLearnTask("citylearn", ENV_ID, CITYLEARN_LEVELS, expert_level="expert", random_level="idle")
