@@ -8,6 +8,7 @@ grid:
   seed: [0, 1, 2]
   algorithm: [fedora, fed-a, fed-ac, centralized]
 note: >
-  Reduced from fig11-citylearn (6 algorithms, 150 rounds, 4 seeds). With the earlier levels a 10-client batched
-  round took 15-23 s on the quiet machine (2 threads, fp32), a federated run 9-14 min with its evaluations, so
-  the 12 runs are about 2 h 30 min with each seed's data. Fed-AC-Prox and HDAFL are in fig11-citylearn only.
+  Reduced from fig11-citylearn (6 algorithms, 150 rounds, 4 seeds). On these levels, at 1 thread beside another
+  1-thread grid on the 2-core machine (fp32), a 10-client batched round took 35-65 s and a federated run 14-35
+  min with its evaluations; centralized TD3-BC 4-5 min, each seed's data about 6 min. Fed-AC-Prox and HDAFL
+  are in fig11-citylearn only.
