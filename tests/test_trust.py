@@ -29,7 +29,7 @@ from common.algorithm.learner import ModelSpec, initial_vectors
 from common.data.partitions import client_dataset_path
 from common.runs.config import ConfigError, load_config, to_json
 from common.runs.datasets import ensure_partition
-from common.runs.recorder import RunRecorder, save_checkpoint, write_resolved_config
+from common.runs.recorder import RunRecorder, read_metrics, save_checkpoint, write_resolved_config
 from common.runs.rundir import new_run_dir
 from common.runs.server import FederatedServer, RunFailed
 from common.tasks import get_task
@@ -527,3 +527,19 @@ def test_every_command_line_option_says_what_it_does():
 
     visit(build_parser(), "fedora")
     assert not silent, silent
+
+
+def test_a_resumed_runs_clock_goes_on_from_its_checkpointed_rounds(tmp_path):
+    config = load_config(None, ["task=pendulum", "rounds=3", "client_mix={expert: 1}"])
+    first = RunRecorder(tmp_path, config, (-1200.0, -150.0))
+    for server_round in (1, 2, 3):
+        first.record_round(server_round, None, None, 1.0)
+    rows = read_metrics(tmp_path / "metrics.csv")
+    rows[1]["elapsed_s"] = 500.0  # as if the first process had run 500 s by round 2, then stopped
+    first.rows = rows
+    first._write_csv()
+    resumed = RunRecorder(tmp_path, config, (-1200.0, -150.0), resume_after=2)
+    resumed.record_round(3, None, None, 1.0)
+    assert [row["round"] for row in resumed.rows] == [1, 2, 3]
+    assert 500.0 <= resumed.rows[-1]["elapsed_s"] < 560.0
+    assert resumed.fail("stopped", 3)["wall_time_s"] >= 500.0

@@ -89,7 +89,9 @@ class RunRecorder:
         self.rows: list[dict[str, Any]] = [
             row for row in read_metrics(run_dir / "metrics.csv") if row["round"] <= resume_after
         ]
-        self.started = time.monotonic()
+        # The clock goes on from the checkpointed rounds, so elapsed_s and wall_time_s cover the whole run's
+        # compute (the time between a stop and its resume is not counted).
+        self.started = time.monotonic() - _elapsed_before(self.rows)
         run_dir.mkdir(parents=True, exist_ok=True)
         from torch.utils.tensorboard import SummaryWriter  # seconds to import: only a recording server pays it
 
@@ -323,6 +325,12 @@ class RunRecorder:
 
 # A metrics.csv cell may hold a client's name, which a client chose: read any length this process could write.
 CSV_FIELD_LIMIT = 2**31 - 1
+
+
+def _elapsed_before(rows: list[dict[str, Any]]) -> float:
+    """The last kept row's elapsed_s, or 0 where there is none or it is not a finite, non-negative number."""
+    value = rows[-1].get("elapsed_s") if rows else None
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) and value >= 0 else 0.0
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
