@@ -1,0 +1,81 @@
+name: robust-turtlebot/random-1 robust_aggregation=none
+task: turtlebot
+algorithm: fedora
+seed: 1
+client_mix:
+  collides: 5
+  fixed-avoid: 5
+  partial-avoid: 5
+  expert: 5
+transitions_per_client: 300
+data_dir: /root/.cache/fedora/datasets
+partition_dir: ''
+rounds: 50
+clients_per_round: 20
+local_epochs: 20
+round_timeout_s: 600.0
+min_fit_clients: 1
+hidden_sizes:
+- 256
+- 256
+actor_lr: 0.0003
+critic_lr: 0.0003
+batch_size: 256
+discount: 0.99
+tau: 0.005
+policy_noise: 0.2
+noise_clip: 0.5
+policy_delay: 2
+td3bc_alpha: 2.5
+state_normalization: none
+actor_temperature: 0.1
+critic_temperature: 0.1
+decay_rate: 0.995
+weighting: fedora
+federate_critic: true
+optimistic_critic: true
+federated_proximal: 1.0
+previous_proximal: 1.0
+local_decay: true
+personal_actor_layers: 0
+fedprox_mu: 1.0
+offline_steps: 0
+rebalance_temperature: 0.1
+value_guard: false
+value_guard_band: 3.0
+dataset_size_ratio: 10.0
+max_client_weight: 1.0
+attack: random
+attack_clients:
+- 19
+attack_scale: 10.0
+attack_policy_value: null
+robust_aggregation: none
+norm_clip_multiple: 2.0
+trim_fraction: 0.2
+dp: none
+dp_noise_multiplier: 0.0
+dp_clipping_norm: 1.0
+dp_target_quantile: 0.5
+dp_clip_lr: 0.2
+dp_clipped_count_stddev: null
+dp_delta: 1.0e-05
+eval_every: 5
+eval_episodes: 20
+final_eval_episodes: 20
+engine: batched
+precision: fp32
+emulated_bf16: false
+device: cpu
+torch_threads: 1
+parallel_clients: 2
+adaptive_threads: true
+output_dir: /work/main/results/robust-turtlebot/runs
+observation_dim: 0
+action_low: []
+action_high: []
+client_datasets: {}
+declared_dataset_sizes: {}
+eval_env: ''
+eval_env_kwargs: {}
+reference_returns: []
