@@ -5,6 +5,7 @@ one line naming the difference) when their key changes; partitions from D4RL / M
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import h5py
@@ -19,7 +20,7 @@ from common.data.transitions import DatasetError
 from common.runs.config import load_config
 from common.runs.datasets import ensure_partition
 from common.tasks import get_task
-from common.tasks.mujoco import policies
+from common.tasks.mujoco import levels, policies
 from common.tasks.mujoco.levels import build_dataset, build_partition, level_provenance, partition_provenance
 from common.tasks.mujoco.policies import build_actor_mlp
 from fedora_server.cli import main as fedora_main
@@ -273,3 +274,30 @@ def test_cli_build_from_a_minari_dataset_by_id_and_by_directory(tmp_path, minari
         read_partition_manifest(tmp_path / "part0")["provenance"]["levels"]["expert"]["sha256"]
         == read_partition_manifest(tmp_path / "part1")["provenance"]["levels"]["expert"]["sha256"]
     )
+
+
+def test_a_level_cached_by_another_process_mid_build_leaves_the_partition_as_built_alone(
+    tmp_path, minari_root, monkeypatch
+):
+    behaviours = tmp_path / "behaviours"
+    write_actor(behaviours, "medium", seed=0)
+    options = {"behaviours_dir": behaviours, "progress": False}
+    alone = build_partition("Hopper-v5", "medium=2", 100, tmp_path / "alone", **options)
+    original = levels.collect_episodes
+    for twin_seed in (0, 1):  # a twin building the same level, and one building another seed's
+        shutil.rmtree(minari_root / "fedora/hopper/medium-v0")
+
+        def collect_beside_a_twin(*args, twin_seed=twin_seed, **kwargs):
+            episodes = original(*args, **kwargs)
+            monkeypatch.setattr(levels, "collect_episodes", original)  # the twin collects as usual
+            build_dataset("Hopper-v5", "medium", 100, seed=twin_seed, **options)  # it finishes first
+            return episodes
+
+        monkeypatch.setattr(levels, "collect_episodes", collect_beside_a_twin)
+        raced = build_partition("Hopper-v5", "medium=2", 100, tmp_path / f"raced{twin_seed}", **options)
+        assert read_partition_manifest(raced) == read_partition_manifest(alone)
+        for client in (0, 1):
+            for field, values in vars(load_partition_client(raced, client)[0]).items():
+                if isinstance(values, np.ndarray):
+                    np.testing.assert_array_equal(values, getattr(load_partition_client(alone, client)[0], field))
+        assert read_provenance(minari_root / "fedora/hopper/medium-v0")["seed"] == twin_seed  # the twin's stands

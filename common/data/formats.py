@@ -46,6 +46,10 @@ MAX_COMPRESSION = 1000  # declared bytes per stored byte a compressed HDF5 datas
 Episode = dict[str, np.ndarray]
 
 
+class DatasetExists(DatasetError):
+    """The dataset directory is there already and was not to be replaced."""
+
+
 def datasets_root() -> Path:
     """Where Minari datasets live: ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets`` (Minari's rule)."""
     return Path(os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets")
@@ -70,7 +74,7 @@ def write_minari_dataset(
     root = Path(root or datasets_root())
     final = dataset_dir(dataset_id, root)
     if final.exists() and not overwrite:
-        raise DatasetError(f"{final}: dataset '{dataset_id}' already exists (pass overwrite=True / --overwrite)")
+        raise DatasetExists(f"{final}: dataset '{dataset_id}' already exists (pass overwrite=True / --overwrite)")
     previous = os.environ.get("MINARI_DATASETS_PATH")
     with staged_directory(final, replace=overwrite) as staging:
         minari_root = staging / ".minari"

@@ -23,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from common.data.formats import (
+    DatasetExists,
     Episode,
     dataset_dir,
     datasets_root,
@@ -362,18 +363,20 @@ def _write_built(
         ref_scores = reference_returns(env_id, "v5", behaviours_dir)
     except DatasetError:
         ref_scores = None  # no expert measured yet: the dataset carries no reference scores
-    noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
-    description = (
-        f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
-    )
-    if level == "medium-replay":
-        description = (
-            f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
-            f"{medium_replay_manifest(env_id, behaviours_dir)[0]}"
-        )
+    description = _level_description(env_id, level, provenance, behaviours_dir)
     write_minari_dataset(
         dataset_id, episodes, env_id, description, Path(root) if root else None, overwrite, ref_scores, provenance
     )
+
+
+def _level_description(env_id: str, level: str, provenance: dict, behaviours_dir: str | Path | None) -> str:
+    if level == "medium-replay":
+        return (
+            f"FEDORA medium-replay data for {env_id}: seed {provenance['seed']}, rolled out from "
+            f"{medium_replay_manifest(env_id, behaviours_dir)[0]}"
+        )
+    noise = f", Gaussian action noise std {provenance['action_noise']}" if provenance["action_noise"] else ""
+    return f"FEDORA {level} data for {env_id}: seed {provenance['seed']}, {provenance['num_envs']} vector envs{noise}"
 
 
 def first_episodes(dataset: TransitionDataset, transitions: int) -> TransitionDataset:
@@ -468,9 +471,14 @@ def _built_level(
         episodes = collect_episodes(
             env_id, level, needed, wanted["seed"], num_envs, action_noise, behaviours_dir, progress
         )
-        _write_built(env_id, level, dataset_id, episodes, wanted, root_path, present, behaviours_dir)
-        dataset = episodes_to_dataset(episodes, dataset_id)  # what was just written, without re-reading it
-    description = read_minari_metadata(directory / "data").get("description")
+        try:
+            _write_built(env_id, level, dataset_id, episodes, wanted, root_path, present, behaviours_dir)
+        except DatasetExists:
+            pass  # another process (a grid's other seeds) cached it after our check; ours are the episodes asked for
+        dataset = episodes_to_dataset(episodes, dataset_id)  # what was collected, without re-reading the cache
+        description: str | None = _level_description(env_id, level, wanted, behaviours_dir)
+    else:
+        description = read_minari_metadata(directory / "data").get("description")
     if level != "medium-replay":
         dataset = first_episodes(dataset, needed)
     return dataset, {"dataset_id": dataset_id, "description": description, "transitions": len(dataset)}
