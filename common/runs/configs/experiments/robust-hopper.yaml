@@ -21,8 +21,7 @@ note: >
   72 Hopper runs of 20 rounds (fig1-hopper's 750 would be about 3 h a run on 2 cores): a first look at what an
   attack and a defence do, beside a clean run of the same horizon (clean FEDORA scored 38-49 at rounds 10-20
   in fig1-hopper-reduced). A 10-client batched round takes 12.4-14.7 s on the quiet 2-core Intel kind (fp32),
-  so the grid is about 5 h there. On the AMD EPYC kind, 12 runs together at 1 thread beside another 1-thread
-  grid took 500-630 s a round (42-52 s a run, at its fp32 FLOP rate): about 17 h of one core, so run the seeds
-  as two processes (--seeds 0, --seeds 1) side by side, with --together 4 (a group of 4 took 160-200 s a
-  round: about 1 h for 20 rounds). trim_fraction 0.3 cuts 3 of 10 per tail, so three attackers are within the
-  cut.
+  so the grid is about 5 h there. On the AMD EPYC kind, run the seeds as two processes (--seeds 0, --seeds 1)
+  side by side at 1 thread each, with --together 4: a group of 4 took 92-100 s a round on 2026-12-24 (32 min for
+  20 rounds; 160-350 s a round on earlier days beside other work). trim_fraction 0.3 cuts 3 of 10 per tail, so
+  three attackers are within the cut.
