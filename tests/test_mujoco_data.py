@@ -501,16 +501,16 @@ def test_deterministic_random_build(tmp_path):
         assert abs(len(a) - 200) <= 50 and a.obs_dim == 11 and a.action_dim == 3
         assert not np.array_equal(a.observations[:5], load_npz(other / f"client_{k:03d}.npz").observations[:5])
     assert_same(
-        load_source(str(tmp_path / "ra/fedora/hopper/random-v0")),
-        load_source(str(tmp_path / "rb/fedora/hopper/random-v0")),
+        load_source(str(tmp_path / "ra/fedora/hopper/seed-7/random-v0")),
+        load_source(str(tmp_path / "rb/fedora/hopper/seed-7/random-v0")),
     )
-    built = load_source(str(tmp_path / "ra/fedora/hopper/random-v0"))
+    built = load_source(str(tmp_path / "ra/fedora/hopper/seed-7/random-v0"))
     # whole episodes with true terminations (Hopper falls), s' of one row is s of the next within an episode
     assert built.terminals[-1] == 1 or built.timeouts[-1] == 1
     inner = (built.terminals[:-1] == 0) & (built.timeouts[:-1] == 0)
     np.testing.assert_array_equal(built.next_observations[:-1][inner], built.observations[1:][inner])
     source = read_partition_manifest(first)["sources"]["random"]
-    assert source["dataset_id"] == "fedora/hopper/random-v0" and "seed 7" in source["description"]
+    assert source["dataset_id"] == "fedora/hopper/seed-7/random-v0" and "seed 7" in source["description"]
 
 
 def test_actor_policy_loads_without_stable_baselines3(tmp_path):

@@ -276,28 +276,47 @@ def test_cli_build_from_a_minari_dataset_by_id_and_by_directory(tmp_path, minari
     )
 
 
-def test_a_level_cached_by_another_process_mid_build_leaves_the_partition_as_built_alone(
+def test_a_level_cached_by_a_twin_process_mid_build_leaves_the_partition_as_built_alone(
     tmp_path, minari_root, monkeypatch
 ):
     behaviours = tmp_path / "behaviours"
     write_actor(behaviours, "medium", seed=0)
     options = {"behaviours_dir": behaviours, "progress": False}
     alone = build_partition("Hopper-v5", "medium=2", 100, tmp_path / "alone", **options)
+    shutil.rmtree(minari_root / "fedora/hopper/medium-v0")
     original = levels.collect_episodes
-    for twin_seed in (0, 1):  # a twin building the same level, and one building another seed's
-        shutil.rmtree(minari_root / "fedora/hopper/medium-v0")
 
-        def collect_beside_a_twin(*args, twin_seed=twin_seed, **kwargs):
-            episodes = original(*args, **kwargs)
-            monkeypatch.setattr(levels, "collect_episodes", original)  # the twin collects as usual
-            build_dataset("Hopper-v5", "medium", 100, seed=twin_seed, **options)  # it finishes first
-            return episodes
+    def collect_beside_a_twin(*args, **kwargs):
+        episodes = original(*args, **kwargs)
+        monkeypatch.setattr(levels, "collect_episodes", original)  # the twin collects as usual
+        build_dataset("Hopper-v5", "medium", 100, **options)  # and finishes first
+        return episodes
 
-        monkeypatch.setattr(levels, "collect_episodes", collect_beside_a_twin)
-        raced = build_partition("Hopper-v5", "medium=2", 100, tmp_path / f"raced{twin_seed}", **options)
-        assert read_partition_manifest(raced) == read_partition_manifest(alone)
-        for client in (0, 1):
-            for field, values in vars(load_partition_client(raced, client)[0]).items():
-                if isinstance(values, np.ndarray):
-                    np.testing.assert_array_equal(values, getattr(load_partition_client(alone, client)[0], field))
-        assert read_provenance(minari_root / "fedora/hopper/medium-v0")["seed"] == twin_seed  # the twin's stands
+    monkeypatch.setattr(levels, "collect_episodes", collect_beside_a_twin)
+    raced = build_partition("Hopper-v5", "medium=2", 100, tmp_path / "raced", **options)
+    assert read_partition_manifest(raced) == read_partition_manifest(alone)
+    for client in (0, 1):
+        for field, values in vars(load_partition_client(raced, client)[0]).items():
+            if isinstance(values, np.ndarray):
+                np.testing.assert_array_equal(values, getattr(load_partition_client(alone, client)[0], field))
+
+
+def test_each_seed_has_its_own_level_cache(tmp_path, minari_root, capsys, monkeypatch):
+    """A grid's seeds side by side: building seed 1 neither replaces seed 0's cache nor makes it rebuild."""
+    behaviours = tmp_path / "behaviours"
+    write_actor(behaviours, "medium", seed=0)
+    options = {"behaviours_dir": behaviours, "progress": False}
+    build_partition("Hopper-v5", "medium=1", 100, tmp_path / "s0", seed=0, **options)
+    build_partition("Hopper-v5", "medium=1", 100, tmp_path / "s1", seed=1, **options)
+    assert read_provenance(minari_root / "fedora/hopper/medium-v0")["seed"] == 0
+    assert read_provenance(minari_root / "fedora/hopper/seed-1/medium-v0")["seed"] == 1
+    cached = {seed: load_source(f"fedora/hopper/{prefix}medium-v0") for seed, prefix in ((0, ""), (1, "seed-1/"))}
+    assert not np.array_equal(cached[0].observations[:10], cached[1].observations[:10])
+
+    def no_collection(*args, **kwargs):
+        raise AssertionError("seed 0's cached level was collected again")
+
+    monkeypatch.setattr(levels, "collect_episodes", no_collection)
+    again = build_partition("Hopper-v5", "medium=1", 100, tmp_path / "s0-again", seed=0, **options)
+    assert read_partition_manifest(again) == read_partition_manifest(tmp_path / "s0")
+    assert capsys.readouterr().err == ""

@@ -1,9 +1,9 @@
 """MuJoCo level datasets and client partitions, built from the committed behaviour policies.
 
 A level dataset is whole episodes of one behaviour policy, stored as Minari dataset
-``fedora/<family>/<level>-v0`` under ``$MINARI_DATASETS_PATH`` with its key (``provenance.json``:
-:func:`level_provenance`); a partition cuts disjoint whole-episode client datasets from them
-(:func:`common.data.partitions.partition_episodes`), or from D4RL / Minari files on disk, and records its own
+``fedora/<family>/<level>-v0`` (another seed's: :func:`dataset_id_for`) under ``$MINARI_DATASETS_PATH`` with its
+key (``provenance.json``: :func:`level_provenance`); a partition cuts disjoint whole-episode client datasets from
+them (:func:`common.data.partitions.partition_episodes`), or from D4RL / Minari files on disk, and records its own
 key. A cached dataset whose key differs from the one asked for is rebuilt. ``medium-replay`` is D4RL's: what
 the behaviour training saw up to the medium checkpoint, rolled out from its committed snapshots (:mod:`.replay`).
 """
@@ -87,8 +87,11 @@ PAPER_MIXES = {
 }
 
 
-def dataset_id_for(env_id: str, level: str) -> str:
-    return f"{DATASET_NAMESPACE}/{ENV_FAMILIES[resolve_env_id(env_id)]}/{check_level(level)}-v0"
+def dataset_id_for(env_id: str, level: str, seed: int = 0) -> str:
+    """``fedora/<family>/<level>-v0`` for seed 0, ``fedora/<family>/seed-<seed>/<level>-v0`` for another: one
+    cache per seed, so a grid's seeds, run side by side, neither rebuild nor replace one another's."""
+    namespace = f"{DATASET_NAMESPACE}/{ENV_FAMILIES[resolve_env_id(env_id)]}" + (f"/seed-{seed}" if seed else "")
+    return f"{namespace}/{check_level(level)}-v0"
 
 
 def _progress(total: int, desc: str, enabled: bool) -> tqdm | None:
@@ -332,10 +335,10 @@ def build_dataset(
     progress: bool = True,
 ) -> str:
     """Collect whole episodes (>= ``transitions`` steps) of ``level`` and store them as Minari dataset
-    ``fedora/<family>/<level>-v0`` with their key; return the dataset id. ``medium-replay`` rolls out the whole
+    :func:`dataset_id_for` with their key; return the dataset id. ``medium-replay`` rolls out the whole
     committed replay."""
     env_id, level = resolve_env_id(env_id), check_level(level)
-    dataset_id = dataset_id_for(env_id, level)
+    dataset_id = dataset_id_for(env_id, level, seed)
     final = dataset_dir(dataset_id, Path(root) if root else None)
     wanted = level_provenance(env_id, level, seed, num_envs, action_noise, behaviours_dir)
     if final.exists() and not overwrite:  # say so before minutes of collection, not after
@@ -460,7 +463,7 @@ def _built_level(
 ) -> tuple[TransitionDataset, dict]:
     """The level's cached Minari dataset, (re)built when missing, too small or stale; cut to what a build of
     ``needed`` transitions holds."""
-    dataset_id = dataset_id_for(env_id, level)
+    dataset_id = dataset_id_for(env_id, level, wanted["seed"])
     directory = root_path / dataset_id
     present = (directory / "data" / "metadata.json").is_file()
     stale = stale_dataset(directory, wanted) if present else None
@@ -474,7 +477,7 @@ def _built_level(
         try:
             _write_built(env_id, level, dataset_id, episodes, wanted, root_path, present, behaviours_dir)
         except DatasetExists:
-            pass  # another process (a grid's other seeds) cached it after our check; ours are the episodes asked for
+            pass  # a twin process (same level and seed) cached it after our check; ours are the same episodes
         dataset = episodes_to_dataset(episodes, dataset_id)  # what was collected, without re-reading the cache
         description: str | None = _level_description(env_id, level, wanted, behaviours_dir)
     else:
