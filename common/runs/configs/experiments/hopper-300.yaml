@@ -10,6 +10,8 @@ grid:
 note: >
   300 of the paper's 750 rounds, 3 of its 4 seeds, the paper's hyper-parameters. A 10-client batched round
   takes 12.4-14.7 s on the quiet 2-core Intel kind (fp32), so a federated run is about 1 h 10 min alone there;
-  run each cell's seeds together (--together 3). On the AMD EPYC kind a run's round is 42-52 s at 1 thread
-  beside another 1-thread grid (measured in robust-hopper): about 4 h a federated run. Centralized TD3-BC
-  trains 380 steps a round on the pooled data.
+  run each cell's seeds together (--together 3). On the AMD EPYC kind a run alone at 1 thread, beside a second
+  such run on the other core, took 21-28 s a round (robust-hopper, 2026-12-24): about 2 h a federated run, so
+  two processes (--seeds 0, --seeds 1 ..., each with --set torch_threads=1) take the nine federated runs in
+  about 9 h.
+  Centralized TD3-BC trains 380 steps a round on the pooled data.

@@ -23,5 +23,6 @@ note: >
   in fig1-hopper-reduced). A 10-client batched round takes 12.4-14.7 s on the quiet 2-core Intel kind (fp32),
   so the grid is about 5 h there. On the AMD EPYC kind, run the seeds as two processes (--seeds 0, --seeds 1)
   side by side at 1 thread each, with --together 4: a group of 4 took 92-100 s a round on 2026-12-24 (32 min for
-  20 rounds; 160-350 s a round on earlier days beside other work). trim_fraction 0.3 cuts 3 of 10 per tail, so
-  three attackers are within the cut.
+  20 rounds; 160-350 s a round on earlier days beside other work); one run at a time in each process (no
+  --together) took 21-28 s a round, the same throughput in smaller pieces. trim_fraction 0.3 cuts 3 of 10 per
+  tail, so three attackers are within the cut.
