@@ -13,4 +13,5 @@ note: >
   run each cell's seeds together (--together 3). On the AMD EPYC kind a run alone at 1 thread, beside a second
   such run on the other core, took 21-28 s a round (robust-hopper, 2026-12-24): about 2 h a federated run, so
   two processes (--seeds 0, --seeds 1 ..., each with --set torch_threads=1) take the nine federated runs in
-  about 9 h. Centralized TD3-BC trains 380 steps a round on the pooled data.
+  about 9 h. The first two runs (fedora and fed-ac, seed 0, 2026-12-24, on an AMD EPYC with AVX512-BF16, fp32)
+  took 28-38 and 24-32 s a round side by side, 17-21 s for FEDORA alone: 2.4-2.6 h each. Centralized TD3-BC trains 380 steps a round on the pooled data.
