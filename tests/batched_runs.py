@@ -23,6 +23,7 @@ TINY = {
     "hidden_sizes": [16, 16],
     "batch_size": 64,
     "engine": "batched",
+    "precision": "fp32",  # alone and together compare to float rounding
     "client_mix": {"expert": 2, "degraded": 1},
     "clients_per_round": 2,
 }

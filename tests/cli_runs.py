@@ -22,6 +22,7 @@ TINY = [
     "eval_episodes=2",
     "final_eval_episodes=2",
     "batch_size=64",
+    "precision=fp32",  # the engines compare to float rounding; bf16's own tests set it
 ]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 
@@ -12,6 +13,7 @@ import torch
 from common.algorithm.batched import BatchedLearner
 from common.algorithm.device import subnormals_flushed
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
+from common.runs.baselines import OfflineLearners
 from common.runs.benchmark import synthetic_dataset
 from common.runs.config import ExperimentConfig, objective, resolve
 
@@ -62,6 +64,27 @@ def test_three_batched_clients_end_each_round_as_three_single_learners(algorithm
         actor = np.mean([u.actor_vector for u in expected], axis=0).astype(np.float32)
         critic = np.mean([u.critic_vector for u in expected], axis=0).astype(np.float32)
     assert [s.total_steps for s in singles] == batched.total_steps
+
+
+@pytest.mark.parametrize("algorithm", ["centralized", "individual"])
+def test_an_offline_baseline_trains_the_same_policies_on_the_batched_learner(algorithm):
+    datasets = {
+        f"client_{i}": synthetic_dataset(size, SPEC.obs_dim, SPEC.action_dim, seed=i) for i, size in enumerate(SIZES)
+    }
+    config = resolve(ExperimentConfig(algorithm=algorithm, batch_size=64))
+    single = OfflineLearners(config, SPEC, datasets)
+    batched = OfflineLearners(dataclasses.replace(config, engine="batched"), SPEC, datasets)
+    assert single.batched is None and batched.batched is not None
+    for steps in (7, 10):  # an odd count: the policy delay's phase carries into the next round
+        single.train(steps)
+        batched.train(steps)
+    singles, batcheds = single.actors(), batched.actors()
+    assert list(singles) == list(batcheds) == list(datasets)
+    for name, actor in singles.items():
+        for mine, theirs in zip(batcheds[name].parameters(), actor.parameters()):
+            assert (mine - theirs).abs().max() <= TOLERANCE
+    for mine, theirs in zip(batched.best_actor().parameters(), single.best_actor().parameters()):
+        assert (mine - theirs).abs().max() <= TOLERANCE  # the same policy exported
 
 
 def test_a_batched_clients_state_continues_in_a_single_learner_and_back():

@@ -79,9 +79,11 @@ def test_bad_values_name_the_field(override, field):
 def test_bf16_is_refused_where_it_would_silently_run_fp32():
     with pytest.raises(ConfigError, match="field 'precision'.*engine batched"):
         load_config(None, ["precision=bf16"])
-    with pytest.raises(ConfigError, match="field 'precision'.*fp32 for algorithm centralized"):
-        load_config(None, ["precision=bf16", "engine=batched", "algorithm=centralized"])
-    assert load_config(None, ["precision=bf16", "engine=batched"]).precision == "bf16"
+    for algorithm in ("td3bc-rb", "cql"):  # their learners have no bf16 path
+        with pytest.raises(ConfigError, match=f"field 'precision'.*fp32 for algorithm {algorithm}"):
+            load_config(None, ["precision=bf16", "engine=batched", f"algorithm={algorithm}"])
+    for algorithm in ("fedora", "fed-ac", "centralized", "individual"):
+        assert load_config(None, ["precision=bf16", "engine=batched", f"algorithm={algorithm}"]).precision == "bf16"
 
 
 @pytest.mark.parametrize("native", [True, False])
@@ -91,7 +93,9 @@ def test_auto_precision_is_bf16_only_where_the_host_computes_it_natively(monkeyp
     monkeypatch.setattr(config_module, "has_native_bf16", lambda device: native)
     assert load_config(None, ["precision=auto", "engine=batched"]).precision == ("bf16" if native else "fp32")
     assert load_config(None, ["precision=auto"]).precision == "fp32"  # the Flower engine's single learner
-    assert load_config(None, ["precision=auto", "engine=batched", "algorithm=centralized"]).precision == "fp32"
+    centralized = load_config(None, ["precision=auto", "engine=batched", "algorithm=centralized"])
+    assert centralized.precision == ("bf16" if native else "fp32")  # the batched learner, one member
+    assert load_config(None, ["precision=auto", "engine=batched", "algorithm=td3bc-rb"]).precision == "fp32"
 
 
 def test_emulated_bf16_is_refused_in_one_line_unless_chosen(monkeypatch):

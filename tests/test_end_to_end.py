@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
+from common.algorithm.device import has_native_bf16
 from common.runs.config import ENGINES
 from tests.cli_runs import REPO, TINY, check_run_dir, run_fedora
 
@@ -130,11 +132,19 @@ def test_a_resumed_batched_run_continues_every_client_exactly(tmp_path):
     assert third_round(straight) == third_round(interrupted)
 
 
-@pytest.mark.parametrize("algorithm", ["centralized", "individual"])
-def test_offline_baselines_run_without_federation(tmp_path, algorithm):
-    _, run_dir = run_fedora(tmp_path, "--set", f"algorithm={algorithm}", "--set", "rounds=1")
+@pytest.mark.parametrize(
+    "algorithm, engine",
+    [("centralized", "flower"), ("individual", "flower"), ("centralized", "batched"), ("individual", "batched")],
+)
+def test_offline_baselines_run_without_federation(tmp_path, algorithm, engine):
+    # engine batched trains them on the batched learner, at bf16 where this host computes it natively
+    settings = ["--set", f"algorithm={algorithm}", "--set", "rounds=1", "--set", f"engine={engine}"]
+    _, run_dir = run_fedora(tmp_path, *settings, "--set", "precision=auto")
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["algorithm"] == algorithm and summary["rounds"] == 1
+    native = has_native_bf16(torch.device("cpu"))
+    recorded = yaml.safe_load((run_dir / "config.yaml").read_text())["precision"]
+    assert recorded == ("bf16" if engine == "batched" and native else "fp32")
     assert summary["policies_evaluated"] == (1 if algorithm == "centralized" else 2)
 
 

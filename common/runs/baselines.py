@@ -17,14 +17,16 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.algorithm.batched import BatchedLearner
 from common.algorithm.device import training_device
-from common.algorithm.learner import LocalLearner
+from common.algorithm.learner import LocalLearner, ModelSpec
+from common.algorithm.networks import Actor
 from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.normalization import ObservationMoments, StateNormalization
 from common.data.normalization import pooled as pooled_moments
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import TransitionDataset, load_npz
-from common.runs.config import ExperimentConfig, objective, offline_steps_per_round
+from common.runs.config import BATCHED_BASELINES, ExperimentConfig, objective, offline_steps_per_round
 from common.runs.datasets import behaviour_returns, reference_returns
 from common.runs.evaluation import as_policy, evaluate_actor
 from common.runs.offline import load_client_datasets, run_task
@@ -47,20 +49,7 @@ def run_offline_baseline(
     named = {"pooled": TransitionDataset.concatenate(datasets)} if pooled else clients
     if normalization is not None:
         named = {name: normalization.dataset(data) for name, data in named.items()}
-    device = training_device(config.device)
-    learners = {
-        name: LocalLearner(
-            spec,
-            objective(config),
-            data,
-            config.actor_lr,
-            config.critic_lr,
-            device,
-            seed=client_seed(config.seed, name),
-            sampling_probabilities=sampling_probabilities(config, data),
-        )
-        for name, data in named.items()
-    }
+    learners = OfflineLearners(config, spec, named)
     # the user's own files: a client of their mean size; a built-in task: its transitions_per_client, as before
     own_size = round(float(np.mean([len(d) for d in datasets]))) if config.client_datasets else None
     steps = offline_steps_per_round(config, own_size)
@@ -76,17 +65,14 @@ def run_offline_baseline(
     by_level: dict[str, float] = {}
     for server_round in range(1, config.rounds + 1):
         started = time.monotonic()
-        for learner in learners.values():
-            learner.train(steps)
+        learners.train(steps)
         is_last = server_round == config.rounds
         evaluation = None
         if task.evaluates_online and (server_round % config.eval_every == 0 or is_last):
             episodes = config.final_eval_episodes if is_last else config.eval_episodes
             evaluations = {
-                name: evaluate_actor(
-                    task, learner.actor, episodes, evaluation_seed(config.seed, server_round), normalization
-                )
-                for name, learner in learners.items()
+                name: evaluate_actor(task, actor, episodes, evaluation_seed(config.seed, server_round), normalization)
+                for name, actor in learners.actors().items()
             }
             evaluation = mean_evaluation(list(evaluations.values()))
             by_level = {} if pooled else level_scores(evaluations, levels, recorder.normalized)
@@ -101,22 +87,81 @@ def run_offline_baseline(
                 else None,
             )
         )
-    best = max(learners.values(), key=lambda learner: learner.policy_value(learner.actor, learner.critic))
-    export_policy(run_dir, best.actor, normalization)
+    export_policy(run_dir, learners.best_actor(), normalization)
     task.plot_policies(
         run_dir / "trajectories.png",
         {
-            f"learned: {config.algorithm}" + (f" ({name})" if len(learners) > 1 else ""): as_policy(
-                learner.actor, normalization
-            )
-            for name, learner in list(learners.items())[:4]
+            f"learned: {config.algorithm}" + (f" ({name})" if len(named) > 1 else ""): as_policy(actor, normalization)
+            for name, actor in list(learners.actors().items())[:4]
         },
     )
     assert evaluation is not None or not task.evaluates_online  # the last round evaluates where it can
-    extra: dict[str, Any] = {"policies_evaluated": len(learners), "steps_per_round": steps}
+    extra: dict[str, Any] = {"policies_evaluated": len(named), "steps_per_round": steps}
     if by_level:
         extra["final_normalized_score_by_level"] = by_level
     return recorder.finish(evaluation, config.rounds, extra)
+
+
+class OfflineLearners:
+    """The baselines' policies by name (``pooled``, or each client's), trained by one :class:`BatchedLearner`
+    on engine batched (fp32 or bf16: the batched update is the single learner's, to float rounding), else by a
+    :class:`LocalLearner` each; td3bc-rb always by the latter, the one that draws return-weighted batches."""
+
+    def __init__(self, config: ExperimentConfig, spec: ModelSpec, named: dict[str, TransitionDataset]) -> None:
+        device = training_device(config.device)
+        self.spec, self.names = spec, list(named)
+        seeds = [client_seed(config.seed, name) for name in named]
+        self.batched: BatchedLearner | None = None
+        self.single: list[LocalLearner] = []
+        if config.engine == "batched" and config.algorithm in BATCHED_BASELINES:
+            self.batched = BatchedLearner(
+                spec,
+                objective(config),
+                list(named.values()),
+                config.actor_lr,
+                config.critic_lr,
+                device,
+                seeds,
+                precision=config.precision,
+            )
+            return
+        self.single = [
+            LocalLearner(
+                spec,
+                objective(config),
+                data,
+                config.actor_lr,
+                config.critic_lr,
+                device,
+                seed=seed,
+                sampling_probabilities=sampling_probabilities(config, data),
+            )
+            for data, seed in zip(named.values(), seeds)
+        ]
+
+    def train(self, steps: int) -> None:
+        if self.batched is not None:
+            self.batched.train([steps] * len(self.names))
+        for learner in self.single:
+            learner.train(steps)
+
+    def actors(self) -> dict[str, Actor]:
+        if self.batched is None:
+            return {name: learner.actor for name, learner in zip(self.names, self.single)}
+        actors = {}
+        for index, name in enumerate(self.names):
+            actor = self.spec.actor().to(self.batched.device)
+            actor.load_state_dict(self.batched.state_dict(index)["actor"])
+            actors[name] = actor.requires_grad_(False)
+        return actors
+
+    def best_actor(self) -> Actor:
+        """The policy whose own critic values it highest (J on its own data): the one a run exports."""
+        if self.batched is None:
+            values = [learner.policy_value(learner.actor, learner.critic) for learner in self.single]
+        else:
+            values = self.batched.policy_values(self.batched.actor, self.batched.critic)
+        return list(self.actors().values())[int(np.argmax(values))]
 
 
 def clients_datasets(config: ExperimentConfig, partition: Path) -> dict[str, TransitionDataset]:

@@ -42,6 +42,9 @@ D3RLPY_ALGORITHMS = ("cql", "iql")
 OFFLINE_ALGORITHMS = ("centralized", "td3bc-rb", "individual", *D3RLPY_ALGORITHMS)
 # TD3-BC on every client's data together: the baselines that one normalization of the pooled data serves
 POOLED_BASELINES = ("centralized", "td3bc-rb")
+# the offline baselines engine batched trains on the batched learner (fp32 or bf16); td3bc-rb's return-weighted
+# batches and d3rlpy's algorithms stay on their own learners, fp32
+BATCHED_BASELINES = ("centralized", "individual")
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
@@ -141,9 +144,10 @@ class ExperimentConfig:
 
     # --- runtime ---
     engine: str = "flower"  # flower: a Flower federation (simulation or processes); batched: one process, no Flower
-    # fp32 | bf16 | auto (batched engine: bf16 runs the matmuls under autocast, state and losses stay fp32;
-    # auto is bf16 where this host computes it natively, fp32 elsewhere, and config.yaml records which)
-    precision: str = "fp32"
+    # auto | fp32 | bf16 (the batched learner: bf16 runs the matmuls under autocast, state and losses stay fp32;
+    # auto is bf16 where this host computes it natively and the run trains on the batched learner, fp32
+    # elsewhere, and config.yaml records which; bf16 scored as fp32 within seed noise: docs/performance.md)
+    precision: str = "auto"
     emulated_bf16: bool = False  # run bf16 even where it is emulated (many times slower than fp32); recorded
     device: str = "cpu"  # cpu | cuda | auto
     torch_threads: int = 1  # per client process; 2 clients share this 2-core machine
@@ -400,8 +404,8 @@ def default_state_normalization(config: ExperimentConfig) -> str:
 
 def auto_precision(config: ExperimentConfig) -> str:
     """``precision: auto`` on this host: bf16 where it computes bf16 natively (a CPU with AVX512-BF16 or AMX,
-    or CUDA) and the run trains on the batched engine's federated path, fp32 elsewhere."""
-    if config.engine != "batched" or config.algorithm in OFFLINE_ALGORITHMS:
+    or CUDA) and the run trains on the batched learner (a federation, centralized or individual), fp32 elsewhere."""
+    if config.engine != "batched" or config.algorithm not in (*FEDERATED_ALGORITHMS, *BATCHED_BASELINES):
         return "fp32"
     return "bf16" if has_native_bf16(training_device(config.device)) else "fp32"
 
@@ -438,11 +442,12 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
         "precision",
         "fp32 with engine flower (bf16 needs engine batched)",
     )
-    # the offline baselines train on the single learner, which has no bf16 path: refuse rather than run fp32
+    # td3bc-rb and d3rlpy's algorithms train on learners without a bf16 path: refuse rather than run fp32
     require(
-        config.precision == "fp32" or config.algorithm not in OFFLINE_ALGORITHMS,
+        config.precision == "fp32" or config.algorithm in (*FEDERATED_ALGORITHMS, *BATCHED_BASELINES),
         "precision",
-        f"fp32 for algorithm {config.algorithm} (bf16 is the batched engine's, for the federated algorithms)",
+        f"fp32 for algorithm {config.algorithm} (bf16 is the batched learner's: the federated algorithms, "
+        f"{' and '.join(BATCHED_BASELINES)})",
     )
     require(
         bool(config.client_mix) and all(n >= 0 for n in config.client_mix.values()) and config.num_clients > 0,

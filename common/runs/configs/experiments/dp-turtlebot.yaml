@@ -3,7 +3,7 @@
 # epsilon at delta = 1e-5 is in each run's summary.json. FEDORA and uniform-weighted FEDORA without DP beside.
 name: dp-turtlebot
 base: turtlebot
-set: {rounds: 100, dp_delta: 1.0e-5}
+set: {rounds: 100, dp_delta: 1.0e-5, precision: fp32}
 cells:
   - {name: fedora, set: {}}
   - {name: uniform, set: {weighting: uniform}}

@@ -2,7 +2,7 @@
 # (evaluated every 5) instead of 4 seeds and 750 rounds.
 name: fig1-hopper-reduced
 base: hopper-expert-medium
-set: {rounds: 50, eval_every: 5}
+set: {rounds: 50, eval_every: 5, precision: fp32}
 grid:
   algorithm: [fedora, fed-a, fed-ac, centralized, individual]
   seed: [0, 1]

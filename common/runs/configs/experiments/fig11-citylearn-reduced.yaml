@@ -3,7 +3,7 @@
 # The behaviour levels lie between idle stores (score 0) and SAC's best (100): docs/tasks.md "CityLearn".
 name: fig11-citylearn-reduced
 base: citylearn
-set: {rounds: 30, eval_every: 5, engine: batched}
+set: {rounds: 30, eval_every: 5, engine: batched, precision: fp32}
 grid:
   seed: [0, 1, 2]
   algorithm: [fedora, fed-a, fed-ac, centralized]

@@ -2,7 +2,7 @@
 # epochs, FEDORA against every federated baseline and centralized TD3-BC, 4 seeds.
 name: fig5-turtlebot
 base: turtlebot
-set: {rounds: 100}
+set: {rounds: 100, precision: fp32}
 grid:
   algorithm: [fedora, fed-a, fed-ac, fed-ac-prox, hdafl, centralized]
   seed: [0, 1, 2, 3]

@@ -1,8 +1,7 @@
 # bf16 against fp32 on the Hopper 10-client config (issue: bf16 becomes the default only if FEDORA and
 # centralized TD3-BC reach fp32's scores within seed noise). The fp32 cells are fig1-hopper-reduced's
-# fedora: the same base, rounds, evaluation and seeds, so the two reports compare cell by cell. Centralized
-# TD3-BC trains on the single learner, which has no bf16 path (the config refuses bf16 for it): its check
-# is fig1-hopper-reduced's fp32 cell, whatever the batched engine's default.
+# fedora: the same base, rounds, evaluation and seeds, so the two reports compare cell by cell. Fed-AC and
+# centralized TD3-BC have their own check, both precisions in one grid: precision-baselines.
 name: precision-hopper
 base: hopper-expert-medium
 set: {rounds: 50, eval_every: 5, precision: bf16}

@@ -3,7 +3,7 @@
 # client-004; client-002..004.
 name: robust-hopper
 base: hopper-expert-medium
-set: {rounds: 20, eval_every: 5, trim_fraction: 0.3}
+set: {rounds: 20, eval_every: 5, trim_fraction: 0.3, precision: fp32}
 cells:
   - {name: clean, set: {}}
   - {name: scale-1, set: {attack: scale, attack_clients: [4]}}

@@ -3,7 +3,7 @@
 # TurtleBot default: 20 clients; the attackers are expert clients (client-019; client-017..019).
 name: robust-turtlebot
 base: turtlebot
-set: {rounds: 50, trim_fraction: 0.2}
+set: {rounds: 50, trim_fraction: 0.2, precision: fp32}
 cells:
   - {name: clean, set: {}}
   - {name: scale-1, set: {attack: scale, attack_clients: [19]}}

@@ -4,7 +4,7 @@
 # 2 medium, |D_i| = 5000, K = 380 local steps), 30 rounds evaluated every 5, 2 seeds.
 name: state-normalization
 base: hopper-expert-medium
-set: {client_mix: {expert: 2, medium: 2}, rounds: 30, eval_every: 5}
+set: {client_mix: {expert: 2, medium: 2}, rounds: 30, eval_every: 5, precision: fp32}
 grid:
   task: [hopper, halfcheetah]
   algorithm: [fedora, centralized]
