@@ -285,6 +285,28 @@ def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     )
 
 
+def test_the_report_tabulates_weights_and_decay_by_level():
+    from common.runs.results import levels_table
+
+    def curve(*means: float) -> dict[str, list[float]]:
+        return {"round": [1, 2, 3][: len(means)], "mean": list(means), "std": [0.0, 0.01, 0.02][: len(means)]}
+
+    fedora = {
+        "name": "fedora",
+        "weights_by_level": {
+            "actor_weight": {"expert": curve(0.25, 0.3, 0.4), "medium": curve(0.25, 0.2, 0.1)},
+            "local_decay": {"expert": curve(1.0, 1.0, 0.9), "medium": curve(1.0, 0.8, 0.7)},
+        },
+    }
+    table = levels_table([fedora, {"name": "fed-ac"}])  # a cell without FEDORA's weights has no rows
+    rows = [line for line in table.splitlines() if line.startswith("| fed")]
+    assert rows == [
+        "| fedora | expert | 0.250 ± 0.000 (round 1) | 0.400 ± 0.020 (round 3) | 0.900 ± 0.020 (round 3) |",
+        "| fedora | medium | 0.250 ± 0.000 (round 1) | 0.100 ± 0.020 (round 3) | 0.700 ± 0.020 (round 3) |",
+    ]
+    assert levels_table([{"name": "fed-ac"}]) == ""
+
+
 @pytest.mark.slow
 def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     env = {**os.environ, "FEDORA_DATA_DIR": str(tmp_path / "data")}
@@ -315,6 +337,7 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
     assert "dataset_mean_reward/client-000" in metrics[0]
     report = (out / "report.md").read_text()
     assert "a tiny grid" in report and "| individual [expert clients] | 2 |" in report
+    assert "| fedora-rc | expert | " in report and "| fedora-rc | degraded | " in report  # weights by level
     assert f"the clients' behaviours: expert {returns['expert']:.1f}, degraded {returns['degraded']:.1f}" in report
     assert (out / "curves.png").stat().st_size > 0 and (out / "weights_by_level.png").stat().st_size > 0
 

@@ -326,6 +326,9 @@ def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
     if results.get("note"):
         lines += [results["note"], ""]
     lines += [results_table(results["cells"]), ""]
+    levels = levels_table(results["cells"])
+    if levels:
+        lines += [levels, ""]
     references = references_lines(results["cells"])
     if references:
         lines += ["The reference returns the runs were normalized by (docs/tasks.md names the behaviours):"]
@@ -377,6 +380,41 @@ def results_table(cells: list[dict[str, Any]]) -> str:
     few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
     notes = ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
     return table + "".join(f"\n\n{note}" for note in notes)
+
+
+def levels_table(cells: list[dict[str, Any]]) -> str:
+    """The numbers behind weights_by_level.png: per cell and behaviour level, a client's mean actor weight in
+    the first and the last round, and its local decay in the last (mean ± std over seeds); empty without
+    FEDORA-style weights."""
+    rows = []
+    for cell in cells:
+        series = cell.get("weights_by_level") or {}
+        weights, decays = series.get("actor_weight", {}), series.get("local_decay", {})
+        for level in sorted(set(weights) | set(decays)):
+            weight, decay = weights.get(level), decays.get(level)
+            rows.append(
+                [
+                    cell["name"],
+                    level,
+                    _at(weight, 0),
+                    _at(weight, -1),
+                    _at(decay, -1),
+                ]
+            )
+    if not rows:
+        return ""
+    header = ["cell", "level", "actor weight, first round", "actor weight, last round", "local decay, last round"]
+    table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+    return (
+        "A client's weights and local decay, averaged over the clients of its behaviour level, then over seeds "
+        f"(mean ± std; the rounds every seed has):\n\n{table}"
+    )
+
+
+def _at(curve: dict[str, list[float]] | None, index: int) -> str:
+    if not curve or not curve["round"]:
+        return ""
+    return f"{curve['mean'][index]:.3f} ± {curve['std'][index]:.3f} (round {curve['round'][index]})"
 
 
 def _budget(privacy: dict[str, Any] | None) -> str:
