@@ -285,6 +285,15 @@ def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     )
 
 
+def test_a_runs_late_score_averages_the_evaluations_of_its_last_quarter(tmp_path):
+    from common.runs.results import FinishedRun
+
+    rows = [{"round": r, "normalized_score": float(r)} if r % 10 == 0 else {"round": r} for r in range(1, 101)]
+    run = FinishedRun(tmp_path, {"seed": 0}, {"rounds": 100}, rows)
+    assert run.late_score() == pytest.approx((80 + 90 + 100) / 3)  # rounds 76-100 evaluated at 80, 90 and 100
+    assert np.isnan(FinishedRun(tmp_path, {"seed": 0}, {"rounds": 100}, rows[:50]).late_score())
+
+
 def test_the_report_tabulates_weights_and_decay_by_level():
     from common.runs.results import levels_table
 
@@ -324,6 +333,8 @@ def test_experiment_runs_the_grid_resumes_and_reports(tmp_path):
             per_seed = cell[key]["per_seed"]
             assert set(per_seed) == {"0", "1"} and cell[key]["mean"] == pytest.approx(np.mean(list(per_seed.values())))
         assert cell["best_normalized_score"]["mean"] >= cell["final_normalized_score"]["mean"] - 1e-9
+        # 2 rounds: the last quarter holds only the final evaluation
+        assert cell["late_normalized_score"]["per_seed"] == cell["final_normalized_score"]["per_seed"]
     summary = json.loads((out / "runs" / "fedora-rc__seed1" / "summary.json").read_text())
     assert cells["fedora-rc"]["final_normalized_score"]["per_seed"]["1"] == summary["final_normalized_score"]
     returns = summary["behaviour_returns"]  # the clients' levels, measured as the references are

@@ -46,6 +46,12 @@ PRIVACY_NOTE = (
     "ε: the client-level (ε, δ)-DP of the released policy after the run's rounds (summary.json `dp`, "
     "dp-accounting's RDP accountant); none: clipped without noise, no guarantee; blank: no DP."
 )
+LATE_FRACTION = 0.25  # a run's last quarter of rounds: its late score averages the evaluations there
+LATE_NOTE = (
+    "Last-quarter mean: each seed's evaluations in the last quarter of its rounds (the final one included), "
+    "averaged, then mean ± std over seeds; a single evaluation's few episodes can swing by tens of points from "
+    "one evaluated round to the next."
+)
 Warn = Callable[[str], None]
 
 
@@ -73,6 +79,12 @@ class FinishedRun:
 
     def curve(self, column: str = "normalized_score") -> dict[int, float]:
         return {int(row["round"]): float(row[column]) for row in self.rows if isinstance(row.get(column), float | int)}
+
+    def late_score(self) -> float:
+        """The mean normalized score of the evaluations in the run's last quarter of rounds (the final one too)."""
+        start = (1 - LATE_FRACTION) * int(self.summary.get("rounds", 0))
+        late = [score for server_round, score in self.curve().items() if server_round > start]
+        return float(np.mean(late)) if late else math.nan
 
 
 def find_runs(paths: Sequence[Path], warn: Warn = warn_on_stderr) -> list[FinishedRun]:
@@ -190,6 +202,7 @@ def cell_result(name: str, runs: list[FinishedRun], warn: Warn = warn_on_stderr)
         if not run.curve():
             warn(f"{run.run_dir}: metrics.csv holds no evaluated round, so its best score is unknown (null)")
     result["best_normalized_score"] = stats({run.seed: max(run.curve().values(), default=math.nan) for run in finished})
+    result["late_normalized_score"] = stats({run.seed: run.late_score() for run in finished})
     finals = [run.summary["final_normalized_score"] for run in finished]
     result["final_normalized_score_iqm"] = (
         iqm_interval(finals) if len(finals) >= MIN_INTERVAL_SEEDS else {"iqm": float(np.mean(finals))}
@@ -341,7 +354,10 @@ def results_table(cells: list[dict[str, Any]]) -> str:
     """One row per cell (and per behaviour level of the individual baseline): scores over seeds."""
     success = any("final_success_rate" in cell for cell in cells)
     private = any("privacy" in cell for cell in cells)
-    header = ["cell", "seeds", "rounds", "final score", "best score", "final IQM [95% CI]"]
+    late = any("late_normalized_score" in cell for cell in cells)  # results.json made before it: no column
+    header = ["cell", "seeds", "rounds", "final score", "best score"]
+    header += ["last-quarter mean"] if late else []
+    header += ["final IQM [95% CI]"]
     header += ["final success"] if success else []
     header += ["ε (δ)"] if private else []
     header += ["wall time / run"]
@@ -356,6 +372,7 @@ def results_table(cells: list[dict[str, Any]]) -> str:
             str(cell["rounds"]),
             _pm(cell["final_normalized_score"]),
             _pm(cell["best_normalized_score"]),
+            *([_pm(cell["late_normalized_score"]) if "late_normalized_score" in cell else ""] if late else []),
             _iqm(cell),
         ]
         row += (
@@ -372,13 +389,12 @@ def results_table(cells: list[dict[str, Any]]) -> str:
                     str(cell["rounds"]),
                     _pm(scores["final_normalized_score"]),
                     _pm(scores["best_normalized_score"]),
-                    "",
                 ]
-                + [""] * (len(header) - 6)
+                + [""] * (len(header) - 5)
             )
     table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
     few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
-    notes = ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
+    notes = ([LATE_NOTE] if late else []) + ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
     return table + "".join(f"\n\n{note}" for note in notes)
 
 
