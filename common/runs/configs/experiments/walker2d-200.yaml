@@ -9,5 +9,6 @@ grid:
   seed: [0, 1]
 note: >
   200 of the paper's 750 rounds, 10 clients (the paper's Fig. 2 has 50, 20 a round), 2 seeds, the paper's
-  hyper-parameters. A 10-client batched round takes about 13-15 s on the quiet 2-core machine (fp32), so
-  a federated run is about 45 min alone; run each cell's seeds together (--together 2).
+  hyper-parameters, at the default precision. Run each cell's seeds together (--together 2). On the 2-core AMD
+  EPYC with AVX512-BF16 (bf16), walker2d's two FEDORA seeds together at 1 thread, beside a second such
+  process, took 19-37 s a round (median 20 s): 1.6 h for the pair; centralized TD3-BC 1-1.5 s a round.
