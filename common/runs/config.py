@@ -45,6 +45,7 @@ POOLED_BASELINES = ("centralized", "td3bc-rb")
 # the offline baselines engine batched trains on the batched learner (fp32 or bf16); td3bc-rb's return-weighted
 # batches and d3rlpy's algorithms stay on their own learners, fp32
 BATCHED_BASELINES = ("centralized", "individual")
+BATCHED_ALGORITHMS = FEDERATED_ALGORITHMS + BATCHED_BASELINES  # what bf16 (and so precision auto) can run
 ALGORITHMS = FEDERATED_ALGORITHMS + OFFLINE_ALGORITHMS
 WEIGHTINGS = ("fedora", "dataset-size", "uniform", "reward-average", "reward-normalized")
 ENGINES = ("flower", "batched")
@@ -405,7 +406,7 @@ def default_state_normalization(config: ExperimentConfig) -> str:
 def auto_precision(config: ExperimentConfig) -> str:
     """``precision: auto`` on this host: bf16 where it computes bf16 natively (a CPU with AVX512-BF16 or AMX,
     or CUDA) and the run trains on the batched learner (a federation, centralized or individual), fp32 elsewhere."""
-    if config.engine != "batched" or config.algorithm not in (*FEDERATED_ALGORITHMS, *BATCHED_BASELINES):
+    if config.engine != "batched" or config.algorithm not in BATCHED_ALGORITHMS:
         return "fp32"
     return "bf16" if has_native_bf16(training_device(config.device)) else "fp32"
 
@@ -444,7 +445,7 @@ def _validate_ranges(config: ExperimentConfig, source: str) -> None:
     )
     # td3bc-rb and d3rlpy's algorithms train on learners without a bf16 path: refuse rather than run fp32
     require(
-        config.precision == "fp32" or config.algorithm in (*FEDERATED_ALGORITHMS, *BATCHED_BASELINES),
+        config.precision == "fp32" or config.algorithm in BATCHED_ALGORITHMS,
         "precision",
         f"fp32 for algorithm {config.algorithm} (bf16 is the batched learner's: the federated algorithms, "
         f"{' and '.join(BATCHED_BASELINES)})",

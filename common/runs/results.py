@@ -392,7 +392,7 @@ def results_table(cells: list[dict[str, Any]]) -> str:
                 ]
                 + [""] * (len(header) - 5)
             )
-    table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+    table = _markdown_table(header, rows)
     few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
     notes = ([LATE_NOTE] if late else []) + ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
     return table + "".join(f"\n\n{note}" for note in notes)
@@ -420,11 +420,15 @@ def levels_table(cells: list[dict[str, Any]]) -> str:
     if not rows:
         return ""
     header = ["cell", "level", "actor weight, first round", "actor weight, last round", "local decay, last round"]
-    table = "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
+    table = _markdown_table(header, rows)
     return (
         "A client's weights and local decay, averaged over the clients of its behaviour level, then over seeds "
         f"(mean ± std; the rounds every seed has):\n\n{table}"
     )
+
+
+def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
 
 
 def _at(curve: dict[str, list[float]] | None, index: int) -> str:
