@@ -23,6 +23,7 @@ from common.runs.results import (
     INTERVAL_NOTE,
     PRIVACY_NOTE,
     README_BLOCK,
+    WALL_NOTE,
     FinishedRun,
     cell_result,
     iqm_interval,
@@ -223,7 +224,7 @@ def test_an_interval_needs_three_seeds_and_the_report_names_the_references():
     assert {"low", "high"} <= set(three["final_normalized_score_iqm"])
     table = results_table([two, three])
     assert "| 70.0 |" in table and "70.0 [" in table and INTERVAL_NOTE in table
-    assert INTERVAL_NOTE not in results_table([three])
+    assert INTERVAL_NOTE not in results_table([three]) and WALL_NOTE in results_table([three])
     report = markdown({"title": "t", "command": "c", "made": "now", "cells": [two, three]}, [])
     assert "- hopper: normalized score 0 = return 15.2, 100 = return 3078.7\n" in report  # none recorded: none said
     [run] = finished_runs([60.0], references)
@@ -283,6 +284,23 @@ def fedora(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "fedora_server.cli", *args], env=env, capture_output=True, text=True, timeout=600
     )
+
+
+def test_a_reader_that_leaves_early_stops_the_listing_quietly():
+    # `fedora experiment X --list | head`: the pipe's read end is closed before anything is written.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        listing = subprocess.run(
+            [sys.executable, "-m", "fedora_server.cli", "experiment", "fig1-hopper-300", "--list"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert listing.returncode == 141 and "Traceback" not in listing.stderr, listing.stderr
 
 
 def test_a_runs_late_score_averages_the_evaluations_of_its_last_quarter(tmp_path):

@@ -52,6 +52,10 @@ LATE_NOTE = (
     "averaged, then mean ± std over seeds; a single evaluation's few episodes can swing by tens of points from "
     "one evaluated round to the next."
 )
+WALL_NOTE = (
+    "Wall time / run: the sum of its rounds' wall-clock time, on its machine beside whatever else ran there; "
+    "runs trained together (`fedora experiment --together`) share each round, so each shows the group's time."
+)
 Warn = Callable[[str], None]
 
 
@@ -394,7 +398,12 @@ def results_table(cells: list[dict[str, Any]]) -> str:
             )
     table = _markdown_table(header, rows)
     few_seeds = any(0 < len(cell["seeds"]) < MIN_INTERVAL_SEEDS for cell in cells)
-    notes = ([LATE_NOTE] if late else []) + ([INTERVAL_NOTE] if few_seeds else []) + ([PRIVACY_NOTE] if private else [])
+    notes = [
+        *([LATE_NOTE] if late else []),
+        *([INTERVAL_NOTE] if few_seeds else []),
+        *([PRIVACY_NOTE] if private else []),
+        WALL_NOTE,
+    ]
     return table + "".join(f"\n\n{note}" for note in notes)
 
 

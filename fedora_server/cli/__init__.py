@@ -12,6 +12,7 @@ fedora data train-behaviour|export-behaviour|build|inspect     MuJoCo behaviour 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import traceback
@@ -56,3 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fedora: interrupted; every process this command started has been stopped", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader left early (``fedora experiment X --list | head``): stop quietly, as Unix tools do, and keep
+        # the interpreter's exit-time flush from failing on the closed pipe.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
