@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.algorithm.aggregation import client_weights
 from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.transitions import TransitionDataset
-from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_yaml
+from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_dict, to_yaml
 from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, packaged_note, plan_runs, run_state
 from common.runs.results import (
     INTERVAL_NOTE,
@@ -191,6 +192,18 @@ def test_a_run_directory_made_with_other_settings_is_refused_naming_the_fields(t
     (run.run_dir / "config.yaml").write_text(to_yaml(dataclasses.replace(run.config, rounds=run.config.rounds + 1)))
     with pytest.raises(ConfigError, match="other values of field\\(s\\) rounds"):
         run_state(run)
+
+
+def test_a_run_made_before_a_field_existed_matches_a_plan_that_leaves_it_at_its_default(tmp_path):
+    experiment = load_experiment(write(tmp_path / "e.yaml", "name: e\nbase: pendulum\ngrid: {seed: [0]}\n"))
+    (run,) = plan_runs(experiment, tmp_path / "out")
+    run.run_dir.mkdir(parents=True)
+    older = {key: value for key, value in to_dict(run.config).items() if key not in ("attack", "dp")}
+    (run.run_dir / "config.yaml").write_text(yaml.safe_dump(older))
+    assert run_state(run) == "partial"
+    attacked = dataclasses.replace(run.config, attack="sign-flip")
+    with pytest.raises(ConfigError, match="other values of field\\(s\\) attack than"):
+        run_state(dataclasses.replace(run, config=attacked))
 
 
 # --- results ---

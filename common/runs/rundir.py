@@ -6,6 +6,7 @@ A run directory belongs to one resolved config: ``config.yaml`` says it for peop
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import secrets
@@ -23,6 +24,7 @@ from common.runs.config import (
     ExperimentConfig,
     check_memory,
     partition_dir,
+    resolve,
     to_dict,
 )
 from common.runs.offline import run_task
@@ -78,7 +80,9 @@ def claim_run_dir(run_dir: Path, config: ExperimentConfig) -> Path:
 
 def recorded_differences(run_dir: Path, config: ExperimentConfig) -> list[str]:
     """The fields (but where it lives) in which ``config`` differs from what ``run_dir`` records: its
-    ``config.yaml`` and the config its run started with; empty for a directory that records none."""
+    ``config.yaml`` and the config its run started with; empty for a directory that records none. A field the
+    record lacks was added after its run was made, and a new field's default keeps the behaviour from before
+    it: so the run matches a plan that leaves the field at its default."""
     records = [
         (recorded, same_run)
         for recorded, same_run in (
@@ -90,14 +94,28 @@ def recorded_differences(run_dir: Path, config: ExperimentConfig) -> list[str]:
     if not records:  # a new directory: no config to compare (most of a grid being planned)
         return []
     planned = to_dict(config)
+    defaults = unset_values(config, {key for recorded, _ in records for key in planned if key not in recorded})
     differing: list[str] = []
     for recorded, same_run in records:
         differing += [
             key
             for key, value in planned.items()
-            if key not in same_run and key not in differing and recorded.get(key) != value
+            if key not in same_run and key not in differing and recorded.get(key, defaults.get(key)) != value
         ]
     return differing
+
+
+def unset_values(config: ExperimentConfig, fields: set[str]) -> dict[str, Any]:
+    """What each of ``fields`` would be in ``config`` had it been left unset: its default, resolved (a default of
+    None is filled from the rest of the config); empty where that combination does not validate."""
+    if not fields:
+        return {}
+    unset = {field: getattr(ExperimentConfig(), field) for field in fields}
+    try:
+        resolved = to_dict(resolve(dataclasses.replace(config, **unset)))
+    except ConfigError:
+        return {}
+    return {field: resolved[field] for field in fields}
 
 
 def started_config(run_dir: Path) -> dict[str, Any] | None:
