@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from common.algorithm import device
 from common.algorithm.device import ThreadBudget
@@ -39,3 +40,46 @@ def test_the_readings_on_this_host_are_cpu_seconds():
         pytest.skip("no /proc/stat")
     busy, own = reading
     assert busy >= 0 and 0 < own <= busy + 1
+
+
+def test_a_poll_between_steps_waits_for_its_window_and_never_sleeps():
+    now = [100.0]
+    readings = iter([(1000.0, 50.0), (1010.0, 60.0)])  # 10 s on which this process alone kept one core busy
+    budget = ThreadBudget(2, 2, lambda: next(readings), lambda: now[0])
+    now[0] = 100.5
+    assert budget.poll(minimum_window_s=1.0) is None  # too soon: keep the threads, read nothing
+    now[0] = 110.0
+    assert budget.poll(minimum_window_s=1.0) == 2
+    assert ThreadBudget(3, 8, lambda: None).poll(minimum_window_s=0.0) is None  # no /proc/stat: keep them
+
+
+def test_a_batched_round_applies_the_threads_its_poll_returns():
+    from common.algorithm.batched import THREAD_POLL_STEPS, BatchedLearner
+    from common.algorithm.learner import ModelSpec, initial_vectors
+    from common.runs.benchmark import synthetic_dataset
+    from common.runs.config import ExperimentConfig, objective, resolve
+
+    spec = ModelSpec(obs_dim=3, action_dim=1, max_action=1.0, hidden_sizes=(8, 8))
+    polls: list[int] = []
+
+    def poll() -> int:
+        polls.append(torch.get_num_threads())
+        return 1
+
+    learner = BatchedLearner(
+        spec,
+        objective(resolve(ExperimentConfig(algorithm="fedora", batch_size=16))),
+        [synthetic_dataset(64, 3, 1, seed=0)],
+        3e-4,
+        3e-4,
+        torch.device("cpu"),
+        [0],
+        thread_poll=poll,
+    )
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        learner.run_round(*initial_vectors(spec, seed=0), [3 * THREAD_POLL_STEPS])
+        assert polls == [2, 1, 1] and torch.get_num_threads() == 1  # asked at steps 0, 10 and 20; obeyed
+    finally:
+        torch.set_num_threads(before)

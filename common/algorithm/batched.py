@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ from common.algorithm.report import LocalMetrics, LocalUpdate
 from common.data.transitions import TransitionDataset
 
 PRECISIONS = ("fp32", "bf16")
+THREAD_POLL_STEPS = 10  # how often a round asks ``thread_poll`` whether the host's load changed
 
 
 class StackedMLP:
@@ -134,10 +135,14 @@ class BatchedLearner:
         seeds: Sequence[int],
         states: Sequence[dict[str, Any] | None] | None = None,
         precision: str = "fp32",
+        thread_poll: Callable[[], int | None] | None = None,
     ) -> None:
+        """``thread_poll``, asked every ``THREAD_POLL_STEPS`` local steps, returns the CPU threads the steps that
+        follow should use, or None to keep them (:meth:`~common.algorithm.device.ThreadBudget.poll`)."""
         if precision not in PRECISIONS:
             raise ValueError(f"precision {precision!r}; expected one of {', '.join(PRECISIONS)}")
         self.spec, self.objective, self.device, self.precision = spec, objective, device, precision
+        self.thread_poll = thread_poll
         self.count = len(datasets)
         self.action_scale = spec.action_scale().to(device)
         self.actor_lr, self.critic_lr = actor_lr, critic_lr
@@ -272,6 +277,12 @@ class BatchedLearner:
 
     # --- K local steps for every client ---
 
+    def rethread(self) -> None:
+        assert self.thread_poll is not None
+        threads = self.thread_poll()
+        if threads is not None and threads != torch.get_num_threads():
+            torch.set_num_threads(threads)
+
     @subnormals_flushed()
     def train(self, steps: list[int]) -> dict[str, list[float]]:
         objective = self.objective
@@ -295,6 +306,8 @@ class BatchedLearner:
         decay = torch.tensor(self.decay, dtype=torch.float32, device=self.device)  # each client's, fixed for the round
         clients = torch.arange(self.count, device=self.device)
         for step, (active, update) in enumerate(zip(active_schedule, update_schedule)):
+            if self.thread_poll is not None and step % THREAD_POLL_STEPS == 0:
+                self.rethread()
             indices = self.sample_indices(active)
             rows = self.rows[clients[:, None], indices]
             s, a, r, s2, done = torch.split(rows, self.split, dim=2)

@@ -121,6 +121,21 @@ class ThreadBudget:
         now, now_wall = self.cpu_seconds(), self.clock()
         if now is None or self.last is None:
             return self.requested
+        return self._threads_since_last(now, now_wall)
+
+    def poll(self, minimum_window_s: float = 1.0) -> int | None:
+        """The same, between the steps of a round, which it never delays: None (keep the threads) until at least
+        ``minimum_window_s`` has passed since the last call. A neighbour that starts mid-round so costs a few
+        steps at a stalled barrier, not the rest of the round."""
+        if self.clock() - self.last_wall < minimum_window_s:
+            return None
+        now, now_wall = self.cpu_seconds(), self.clock()
+        if now is None or self.last is None:
+            return None
+        return self._threads_since_last(now, now_wall)
+
+    def _threads_since_last(self, now: tuple[float, float], now_wall: float) -> int:
+        assert self.last is not None
         (busy, own), (last_busy, last_own) = now, self.last
         others = max(0.0, (busy - last_busy) - (own - last_own)) / max(now_wall - self.last_wall, 1e-6)
         self.last, self.last_wall = now, now_wall

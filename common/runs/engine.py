@@ -129,7 +129,9 @@ def run_batched_federations(runs: Sequence[BatchedRun]) -> None:
         torch.set_num_threads(threads.threads() if first.adaptive_threads else threads.requested)
         started = time.monotonic()
         members = [(federation, name) for federation in federations for name in federation.sampled()]
-        updates = _train_together(federations[0].server, members, device)
+        updates = _train_together(
+            federations[0].server, members, device, threads.poll if first.adaptive_threads else None
+        )
         round_wall_s = time.monotonic() - started
         for federation in federations:
             server = federation.server
@@ -173,7 +175,10 @@ def _needs_rounds(federation: _Federation) -> bool:
 
 
 def _train_together(
-    server: FederatedServer, members: list[tuple[_Federation, str]], device: torch.device
+    server: FederatedServer,
+    members: list[tuple[_Federation, str]],
+    device: torch.device,
+    thread_poll: Callable[[], int | None] | None,
 ) -> list[LocalUpdate]:
     """One round of every (run, client) member as one batched local update; states saved as each client's own."""
     config = members[0][0].config
@@ -187,6 +192,7 @@ def _train_together(
         [client_seed(federation.config.seed, name) for federation, name in members],
         states=[load_state(federation.state_dir / f"{name}.pt") for federation, name in members],
         precision=config.precision,
+        thread_poll=thread_poll,
     )
     actors = np.stack([federation.server.actor_vector for federation, _ in members])
     critics = (
