@@ -8,7 +8,8 @@ environment; never from the server:
   or ``partition-id`` (simulation) with ``partition-dir`` /
   ``$FEDORA_PARTITION_DIR``, the directory of ``client_<id>.npz`` files on this host (task offline:
   the partition-id'th ``[name, path]`` of ``$FEDORA_CLIENT_DATASETS``);
-* ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run);
+* ``client-name``; ``state-dir`` (keeps its FEDORA state across SuperNode restarts, per run, as
+  :mod:`common.runs.client_state` describes);
 * ``device`` / ``$FEDORA_DEVICE`` (cpu, cuda or auto; default cpu) and ``torch-threads`` /
   ``$FEDORA_TORCH_THREADS`` (default 1);
 * ``client-worker`` / ``$FEDORA_CLIENT_WORKER``: ``on`` (default) or ``off``. A deployed SuperNode starts a
@@ -34,7 +35,7 @@ from flwr.common.logger import log
 from common.algorithm.report import CLIENT_NAME_RULE, is_usable_name, shown
 from common.data.normalization import ObservationMoments
 from common.data.partitions import client_dataset_path, client_name
-from common.files import write_with
+from common.runs.client_state import ClientStateFiles, SavedState, state_for_round, states_to_keep
 from fedora_client import LOADING_STARTED
 from fedora_client.delegate import fit_in_worker, runs_one_message_per_process
 from fedora_client.task import FitResult, FitTask
@@ -98,17 +99,20 @@ class FedoraClient(NumPyClient):
         run_key = str(config.get("run-key", ""))
         if RUN_KEY.fullmatch(run_key) is None:
             raise ValueError(f"{self.name}: the server's fit config has no valid 'run-key' ({run_key!r})")
+        server_round = config.get("server-round")
+        if not isinstance(server_round, int) or isinstance(server_round, bool) or server_round < 1:
+            raise ValueError(f"{self.name}: the server's fit config has no valid 'server-round' ({server_round!r})")
         task = FitTask(
             self.name,
             parameters,
             dict(config),
             str(self.dataset_path()),
-            self.saved_state(run_key),
+            self.saved_state(run_key, server_round),
             int(self.host_setting("torch-threads", "1")),
             self.host_setting("device", "cpu"),
         )
         result, where = self.run(task)
-        self.save_state(result.state, run_key)
+        self.save_state(SavedState(server_round, result.state), run_key)
         log(
             INFO,
             "%s%s: %s",
@@ -159,27 +163,50 @@ class FedoraClient(NumPyClient):
             )
         return client_dataset_path(Path(directory).expanduser(), int(self.node_config["partition-id"]))
 
-    def saved_state(self, run_key: str) -> bytes | None:
-        """This run's learner state: Flower's Context.state, else the state-dir file of this run (a restarted
-        SuperNode, or a resumed run). Another run's state is never picked up."""
+    def saved_state(self, run_key: str, server_round: int) -> bytes | None:
+        """The state this run's previous round left this client with: from Flower's Context.state, else from
+        the state-dir files of this run (a restarted SuperNode, or a resumed run). Another run's state is
+        never picked up, nor one made in ``server_round`` or later (a server resumed from an older
+        checkpoint runs that round again, from where its first try started)."""
+        kept = state_for_round(self.context_states(run_key), server_round)
+        if kept is not None:
+            return kept.payload
+        files = self.state_files(run_key)
+        saved = files.load(server_round) if files is not None else None
+        if saved is None:
+            return None
+        log(INFO, "%s: resuming FEDORA state from %s", self.name, saved[0])
+        return saved[1]
+
+    def context_states(self, run_key: str) -> list[SavedState]:
         record = self.context.state.config_records.get(STATE_KEY)
-        if record is not None and record.get("run-key") == run_key:
-            return bytes(record["learner"])
-        path = self.state_path(run_key)
-        if path is not None and path.is_file():
-            log(INFO, "%s: resuming FEDORA state from %s", self.name, path)
-            return path.read_bytes()
-        return None
+        if record is None or record.get("run-key") != run_key:
+            return []
+        rounds, payloads = record.get("made-in-round"), record.get("learner")
+        if not isinstance(rounds, list) or not isinstance(payloads, list):
+            return []
+        return [
+            SavedState(made, payload)
+            for made, payload in zip(rounds, payloads)
+            if isinstance(made, int) and isinstance(payload, bytes)
+        ]
 
-    def save_state(self, payload: bytes, run_key: str) -> None:
-        self.context.state.config_records[STATE_KEY] = ConfigRecord({"learner": payload, "run-key": run_key})
-        path = self.state_path(run_key)
-        if path is not None:
-            write_with(path, lambda stream: stream.write(payload))
+    def save_state(self, state: SavedState, run_key: str) -> None:
+        kept = states_to_keep(self.context_states(run_key), state)
+        self.context.state.config_records[STATE_KEY] = ConfigRecord(
+            {
+                "run-key": run_key,
+                "made-in-round": [saved.made_in_round for saved in kept],
+                "learner": [saved.payload for saved in kept],
+            }
+        )
+        files = self.state_files(run_key)
+        if files is not None:
+            files.save(state.made_in_round, state.payload)
 
-    def state_path(self, run_key: str) -> Path | None:
+    def state_files(self, run_key: str) -> ClientStateFiles | None:
         state_dir = self.node_config.get("state-dir")
-        return Path(str(state_dir)).expanduser() / run_key / f"{self.name}.pt" if state_dir else None
+        return ClientStateFiles(Path(str(state_dir)).expanduser() / run_key, self.name) if state_dir else None
 
 
 def client_fn(context: Context):

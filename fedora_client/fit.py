@@ -70,7 +70,7 @@ def run_fit(task: FitTask) -> FitResult:
     clock.mark(f"round of {steps} local steps")
     # an experiment's simulated attacker poisons its reply here, where the reply is made
     update = attacked_update(
-        experiment, task.name, int(task.config.get("server-round", 0)), update, task.parameters[0], task.parameters[1]
+        experiment, task.name, int(task.config["server-round"]), update, task.parameters[0], task.parameters[1]
     )
     state = learner.state_bytes()
     clock.mark("state serialized")

@@ -89,7 +89,8 @@ def test_separate_processes_on_loopback_run_the_same_federation(tmp_path):
     for log in logs:  # each SuperNode's ClientApp processes handed both rounds' fits to its client worker
         assert log.read_text().count(" (in client worker ") == 2, log.read_text()[-3000:]
     state_files = sorted(p.name for p in (run_dir / "client-state").glob("*/*.pt"))  # <state-dir>/<run key>/
-    assert state_files == ["client-000.pt", "client-001.pt"]
+    # each client keeps round 2's state and the one a rerun of round 2 would start from
+    assert state_files == [f"client-00{i}.round-{r}.pt" for i in (0, 1) for r in (1, 2)]
     no_flower_process_left(run_dir)
 
 

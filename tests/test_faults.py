@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from common.runs.client_state import ClientStateFiles
 from common.runs.config import load_config
 from common.runs.datasets import ensure_partition
 from common.runs.recorder import write_resolved_config
@@ -88,9 +89,14 @@ def log_tails(log_dir: Path | None, lines: int = 15) -> str:
 def client_with_state(state_dir: Path, num_clients: int) -> int | None:
     """The first client whose state is on disk, i.e. one that has finished a round."""
     for i in range(num_clients):
-        if any(state_dir.glob(f"*/client-{i:03d}.pt")):
+        if any(state_dir.glob(f"*/client-{i:03d}.round-*.pt")):
             return i
     return None
+
+
+def newest_state(directory: Path, name: str) -> dict:
+    rounds = ClientStateFiles(directory, name).saved_rounds()
+    return torch.load(rounds[max(rounds)], weights_only=True)
 
 
 def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
@@ -138,7 +144,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
 
             wait_until(lambda: bool(lost_rounds()), DEADLINE_S, f"a round without {name}", run_dir)
             run_key = json.loads((run_dir / "run.json").read_text())["run_key"]
-            rounds_before_restart = torch.load(state_dir / run_key / f"{name}.pt", weights_only=True)["rounds_done"]
+            rounds_before_restart = newest_state(state_dir / run_key, name)["rounds_done"]
             start_supernode(group, federation, victim, node_config_for(config, partition, victim, state_dir))
             wait_until(lambda: (run_dir / "summary.json").is_file(), DEADLINE_S, "the end of the run", run_dir)
             assert runner.wait(timeout=60) == 0
@@ -150,7 +156,7 @@ def test_a_killed_supernode_is_dropped_and_rejoins_with_its_own_state(tmp_path):
     assert all(int(r["clients_used"]) == 2 for r in lost)
     rejoined = [r for r in rows[rows.index(lost[0]) + 1 :] if r.get(f"local_decay/{name}")]
     assert rejoined, f"{name} must take part again after its restart"
-    final_state = torch.load(state_dir / run_key / f"{name}.pt", weights_only=True)
+    final_state = newest_state(state_dir / run_key, name)
     # It resumed from its own disk: its round counter continued instead of starting over.
     assert final_state["rounds_done"] == rounds_before_restart + len(rejoined)
     assert final_state["rounds_done"] > len(rejoined)

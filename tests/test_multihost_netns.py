@@ -245,7 +245,9 @@ def test_tls_federation_across_hosts_refuses_unregistered_supernode(lab, tmp_pat
     )
     wait_for_run(run_dir, submit, failure)
     for index, host in enumerate(["node0", "node1"]):  # each ClientApp kept its state on its own host
-        assert list((tmp_path / host / "state").glob(f"*/{CLIENTS[index]}.pt")), failure(f"no client state on {host}")
+        assert list((tmp_path / host / "state").glob(f"*/{CLIENTS[index]}.round-*.pt")), failure(
+            f"no client state on {host}"
+        )
 
 
 def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
@@ -342,4 +344,6 @@ def test_compose_tls_services_federate_as_separate_hosts(lab, tmp_path):
     )
     wait_for_run(volumes / "runs" / "compose-run", submit, failure)
     for client in CLIENTS:
-        assert list((volumes / client / "state").glob(f"*/{client}.pt")), failure(f"no state in {client}'s volume")
+        assert list((volumes / client / "state").glob(f"*/{client}.round-*.pt")), failure(
+            f"no state in {client}'s volume"
+        )

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from common.runs.engine import BatchedRun, run_batched_federation, run_batched_federations, together_key
+from common.runs.server import FederatedServer
 from tests.batched_runs import assert_same_numbers, metrics, start, tiny_config
 
 
@@ -49,6 +50,38 @@ def test_a_group_resumes_each_run_from_its_own_checkpoint(tmp_path):
     run_batched_federations(resumed)
     for whole, cut in zip(reference, resumed):
         assert_same_numbers(metrics(whole.run_dir), metrics(cut.run_dir))
+
+
+class Killed(BaseException):
+    """A kill, here: nothing in the engine catches it."""
+
+
+@pytest.mark.slow
+def test_a_group_stopped_after_its_clients_saved_a_round_but_before_its_servers_checkpoint_resumes_exactly(
+    tmp_path, monkeypatch
+):
+    configs = [tiny_config(tmp_path, seed=0), tiny_config(tmp_path, seed=1)]
+    reference = [start(config, tmp_path / f"whole-{i}") for i, config in enumerate(configs)]
+    run_batched_federations(reference)
+    complete_round = FederatedServer.complete_round
+
+    def killed_in_round_2(server, server_round, *args):
+        if server_round == 2:
+            raise Killed
+        return complete_round(server, server_round, *args)
+
+    monkeypatch.setattr(FederatedServer, "complete_round", killed_in_round_2)
+    stopped = [start(config, tmp_path / f"stopped-{i}") for i, config in enumerate(configs)]
+    with pytest.raises(Killed):
+        run_batched_federations(stopped)
+    assert all(len(metrics(run.run_dir)) == 1 for run in stopped)  # round 2 trained and saved, not checkpointed
+    assert any(stopped[0].run_dir.glob("client-state/*/*.round-2.pt"))
+    monkeypatch.setattr(FederatedServer, "complete_round", complete_round)
+    run_batched_federations(stopped)
+    for whole, resumed in zip(reference, stopped):
+        assert_same_numbers(metrics(whole.run_dir), metrics(resumed.run_dir))
+        kept = [path.name.split(".")[0] for path in resumed.run_dir.glob("client-state/*/*.pt")]
+        assert sorted(kept) == sorted(set(kept))  # every round committed: one state a client
 
 
 def test_runs_with_different_objectives_are_not_trained_together(tmp_path):

@@ -27,6 +27,7 @@ from common.algorithm.aggregation import (
 )
 from common.algorithm.learner import ModelSpec, initial_vectors
 from common.data.partitions import client_dataset_path
+from common.runs.client_state import ClientStateFiles
 from common.runs.config import ConfigError, load_config, to_json
 from common.runs.datasets import ensure_partition
 from common.runs.recorder import RunRecorder, read_metrics, save_checkpoint, write_resolved_config
@@ -362,8 +363,8 @@ def test_two_first_use_builds_of_one_partition_both_succeed(tmp_path):
 # --- client state is scoped to its run ------------------------------------------------------------------
 
 
-def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settings: str) -> int:
-    """One real ClientApp message; returns the rounds the client's saved state has done."""
+def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settings: str, server_round: int = 1) -> int:
+    """One real ClientApp message for ``server_round``; returns the rounds the state it saved has done."""
     config = load_config(
         None,
         [
@@ -384,7 +385,7 @@ def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settin
         {
             "experiment": to_json(config),
             "max-action": 2.0,
-            "server-round": 1,
+            "server-round": server_round,
             "obs-dim": 3,
             "action-dim": 1,
             "actor-fingerprint": spec.actor_fingerprint(),
@@ -408,7 +409,7 @@ def client_round(tmp_path: Path, run_key: str, state: RecordDict, *server_settin
     answer = client_app(message, context)
     assert not answer.has_error(), answer.error
     assert len(parameters_to_ndarrays(recorddict_to_fitres(answer.content, keep_input=True).parameters)) == 2
-    saved = torch.load(tmp_path / "state" / run_key / "site-a.pt", weights_only=True)
+    saved = torch.load(ClientStateFiles(tmp_path / "state" / run_key, "site-a").path(server_round), weights_only=True)
     return int(saved["rounds_done"])
 
 
@@ -424,8 +425,21 @@ def test_a_cpu_client_trains_when_the_servers_config_says_cuda(tmp_path, monkeyp
 def test_a_new_run_on_the_same_state_dir_starts_clean_and_a_resumed_one_continues(tmp_path):
     first, second = "a" * 32, "b" * 32
     assert client_round(tmp_path, first, RecordDict()) == 1
-    assert client_round(tmp_path, first, RecordDict()) == 2  # a restarted SuperNode (empty Context) continues
+    # a restarted SuperNode (empty Context) continues
+    assert client_round(tmp_path, first, RecordDict(), server_round=2) == 2
     assert client_round(tmp_path, second, RecordDict()) == 1  # another run never sees the first run's state
+
+
+@pytest.mark.parametrize("restarted", [False, True], ids=["same-supernode", "restarted-supernode"])
+def test_a_round_the_server_runs_again_starts_from_the_clients_state_before_it(tmp_path, restarted):
+    """A server stopped after a client saved round 2, and before its checkpoint of round 2, resumes after
+    round 1 and sends round 2 again: the client starts it from its round-1 state, in Context or on disk."""
+    key, context = "d" * 32, RecordDict()
+    assert [client_round(tmp_path, key, context, server_round=r) for r in (1, 2)] == [1, 2]
+    again = RecordDict() if restarted else context
+    assert client_round(tmp_path, key, again, server_round=2) == 2
+    assert client_round(tmp_path, key, again, server_round=3) == 3
+    assert sorted(ClientStateFiles(tmp_path / "state" / key, "site-a").saved_rounds()) == [2, 3]
 
 
 # --- expected failures of every command are one line ----------------------------------------------------

@@ -3,7 +3,9 @@
 The server's side is the Flower path's own (:class:`FederatedServer`: sampling, weights, averaging,
 evaluation, recording, checkpoints, resume); the sampled clients of a round train as one
 :class:`BatchedLearner`. Each client's learner state is kept as the Flower client keeps it,
-``<run>/client-state/<run key>/<client>.pt``, so a resumed run continues every client exactly.
+``<run>/client-state/<run key>/<client>.round-<r>.pt`` (:mod:`common.runs.client_state`), so a resumed run
+continues every client exactly, even one stopped after its clients saved a round and before its server
+checkpointed it.
 Several runs that share a model and an objective (the seeds of a grid cell, say) can train together:
 :func:`run_batched_federations` stacks all their sampled clients into one learner each round.
 """
@@ -32,8 +34,8 @@ from common.algorithm.report import ClientReport, LocalUpdate
 from common.data.normalization import ObservationMoments
 from common.data.partitions import client_dataset_path, client_name
 from common.data.transitions import load_npz
-from common.files import write_with
 from common.runs.attacks import attacked_update
+from common.runs.client_state import ClientStateFiles
 from common.runs.config import ConfigError, ExperimentConfig, local_steps, objective
 from common.runs.offline import load_client_datasets
 from common.runs.recorder import DAMAGED_FILE_ERRORS
@@ -104,6 +106,9 @@ class _Federation:
     def next_round(self) -> int:
         return self.server.completed_rounds + 1
 
+    def state_files(self, name: str) -> ClientStateFiles:
+        return ClientStateFiles(self.state_dir, name)
+
     def sampled(self) -> list[str]:
         return sample_clients(self.names, self.config.clients_per_round, self.config.seed, self.next_round)
 
@@ -153,9 +158,10 @@ def run_batched_federations(runs: Sequence[BatchedRun]) -> None:
                 if owner is federation
             ]
             try:
-                federation.run.progress(
-                    federation.server.complete_round(federation.next_round, reports, [], round_wall_s)
-                )
+                server_round = federation.next_round
+                federation.run.progress(federation.server.complete_round(server_round, reports, [], round_wall_s))
+                for report in reports:
+                    federation.state_files(report.name).committed(server_round)
             except RunFailed as error:  # its failed summary is written; the other runs go on
                 federation.run.progress(f"run failed: {error}")
                 federation.failed = True
@@ -190,7 +196,7 @@ def _train_together(
         config.critic_lr,
         device,
         [client_seed(federation.config.seed, name) for federation, name in members],
-        states=[load_state(federation.state_dir / f"{name}.pt") for federation, name in members],
+        states=[load_state(federation.state_files(name), federation.next_round) for federation, name in members],
         precision=config.precision,
         thread_poll=thread_poll,
     )
@@ -204,22 +210,21 @@ def _train_together(
         [local_steps(federation.config, len(federation.datasets[name])) for federation, name in members],
     )
     for index, (federation, name) in enumerate(members):
-        save_state(federation.state_dir / f"{name}.pt", learner.state_dict(index))
+        buffer = io.BytesIO()
+        torch.save(learner.state_dict(index), buffer)
+        federation.state_files(name).save(federation.next_round, buffer.getvalue())
     return updates
 
 
-def load_state(path: Path) -> dict[str, Any] | None:
-    if not path.is_file():
+def load_state(files: ClientStateFiles, server_round: int) -> dict[str, Any] | None:
+    """The client's state for ``server_round``: the one its previous round made."""
+    saved = files.load(server_round)
+    if saved is None:
         return None
+    path, payload = saved
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except DAMAGED_FILE_ERRORS as error:
         raise ConfigError(
             f"{path}: not a readable client state ({type(error).__name__}); restore it, or start a new run"
         ) from None
-
-
-def save_state(path: Path, state: dict[str, Any]) -> None:
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    write_with(path, lambda stream: stream.write(buffer.getvalue()))
