@@ -32,6 +32,7 @@ def fit_task(tmp_path, saved_state: bytes | None = None, **config_changes) -> Fi
     config = {
         "experiment": to_json(experiment),
         "run-key": "0123456789abcdef",
+        "server-round": 1,
         "obs-dim": SPEC.obs_dim,
         "action-dim": SPEC.action_dim,
         "max-action": SPEC.max_action,
