@@ -53,6 +53,17 @@ def test_a_poll_between_steps_waits_for_its_window_and_never_sleeps():
     assert ThreadBudget(3, 8, lambda: None).poll(minimum_window_s=0.0) is None  # no /proc/stat: keep them
 
 
+def test_a_round_that_starts_just_after_a_poll_keeps_its_answer_without_waiting(monkeypatch):
+    now = [100.0]
+    readings = iter([(1000.0, 50.0), (1020.0, 60.0)])  # 10 s on which another process kept one core busy
+    budget = ThreadBudget(2, 2, lambda: next(readings), lambda: now[0])
+    now[0] = 110.0
+    assert budget.poll(minimum_window_s=1.0) == 1
+    monkeypatch.setattr(device.time, "sleep", lambda seconds: pytest.fail(f"slept {seconds} s"))
+    now[0] = 110.05
+    assert budget.threads(minimum_window_s=0.2) == 1  # the poll's answer; no reading left to take
+
+
 def test_a_batched_round_applies_the_threads_its_poll_returns():
     from common.algorithm.batched import THREAD_POLL_STEPS, BatchedLearner
     from common.algorithm.learner import ModelSpec, initial_vectors

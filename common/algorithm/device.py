@@ -111,11 +111,15 @@ class ThreadBudget:
         self.cpu_seconds, self.clock = cpu_seconds or _cpu_seconds, clock
         self.last = self.cpu_seconds()
         self.last_wall = self.clock()
+        self.decided: int | None = None  # the last answer, for a call that comes too soon to measure again
 
     def threads(self, minimum_window_s: float = 0.2) -> int:
         """Threads for the work that follows, from the other processes' load since the last call (at least
-        ``minimum_window_s`` of it: the first call waits that long)."""
+        ``minimum_window_s`` of it: the first call waits that long; a later one that soon keeps the last answer,
+        measured a moment ago)."""
         waited = self.clock() - self.last_wall
+        if waited < minimum_window_s and self.decided is not None:
+            return self.decided
         if waited < minimum_window_s:
             time.sleep(minimum_window_s - waited)
         now, now_wall = self.cpu_seconds(), self.clock()
@@ -139,7 +143,8 @@ class ThreadBudget:
         (busy, own), (last_busy, last_own) = now, self.last
         others = max(0.0, (busy - last_busy) - (own - last_own)) / max(now_wall - self.last_wall, 1e-6)
         self.last, self.last_wall = now, now_wall
-        return max(1, min(self.requested, round(self.cores - others)))
+        self.decided = max(1, min(self.requested, round(self.cores - others)))
+        return self.decided
 
 
 def _cpu_seconds() -> tuple[float, float] | None:

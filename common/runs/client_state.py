@@ -31,8 +31,9 @@ class SavedState:
 
 def state_for_round(saved: Iterable[SavedState], server_round: int) -> SavedState | None:
     """The newest state made before ``server_round``; None when there is none (the client's first round)."""
-    earlier = [state for state in saved if state.made_in_round < server_round]
-    return max(earlier, key=lambda state: state.made_in_round, default=None)
+    by_round = {state.made_in_round: state for state in saved}
+    made = newest_before(by_round, server_round)
+    return None if made is None else by_round[made]
 
 
 def states_to_keep(saved: Iterable[SavedState], new: SavedState) -> list[SavedState]:
@@ -88,6 +89,7 @@ class ClientStateFiles:
 
 
 def newest_before(rounds: Iterable[int], server_round: int) -> int | None:
+    """The latest of ``rounds`` before ``server_round``: the state that round starts from."""
     return max((made for made in rounds if made < server_round), default=None)
 
 
