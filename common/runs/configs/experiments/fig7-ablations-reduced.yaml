@@ -19,5 +19,7 @@ grid:
   seed: [0, 1]
 note: >
   Reduced from fig7-ablations (750 rounds, 4 seeds) to 150 rounds and 2 seeds, to say which of FEDORA's
-  components helps or hurts on this data. A 10-client batched round takes 12.4-14.7 s on the quiet 2-core
-  machine (fp32): about 35 min a run alone, 18 runs; each cell's seeds train together with --together 2.
+  components helps or hurts on this data; the paper's hyper-parameters, at the default precision (bf16 where
+  the host computes it natively). The server's weighting is not part of the local objective, so with
+  --together 4 the 18 runs train as 6 groups: fed-a with +weighted-actor, +proximal with fedora -decay, fedora
+  with fedora -weighted-actor, and the other three cells' seeds on their own.
