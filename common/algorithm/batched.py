@@ -88,6 +88,11 @@ class StackedAdam:
         moments: list[tuple[torch.Tensor, torch.Tensor]],
     ) -> None:
         self.parameters, self.lr, self.steps, self.moments = parameters, lr, steps, moments  # steps: M 0-d float32
+        # Each member's views of its weights and moments, made once: only the gradients are new at every step.
+        self.member_views = [
+            [(parameter[m], first[m], second[m]) for parameter, (first, second) in zip(parameters, moments)]
+            for m in range(len(steps))
+        ]
 
     @torch.no_grad()
     def step(self, members: Sequence[int] | None) -> None:
@@ -96,11 +101,12 @@ class StackedAdam:
         steps = [self.steps[m] for m in chosen]
         torch._foreach_add_(steps, 1)
         views: tuple[list[torch.Tensor], ...] = ([], [], [], [], [])
-        for parameter, (first, second) in zip(self.parameters, self.moments):
+        for index, parameter in enumerate(self.parameters):
             assert parameter.grad is not None, "a stacked parameter without a gradient: step() before backward()"
             gradient = parameter.grad.contiguous()  # the kernel reads raw memory, in the parameter's layout
             for m, step in zip(chosen, steps):
-                for view, tensor in zip(views, (parameter[m], gradient[m], first[m], second[m], step)):
+                weight, first, second = self.member_views[m][index]
+                for view, tensor in zip(views, (weight, gradient[m], first, second, step)):
                     view.append(tensor)
             parameter.grad = None
         weights, gradients, firsts, seconds, counts = views
