@@ -19,7 +19,14 @@ from common.algorithm.aggregation import client_weights
 from common.algorithm.rebalancing import return_weighted_probabilities
 from common.data.transitions import TransitionDataset
 from common.runs.config import ALGORITHM_PRESETS, ConfigError, load_config, offline_steps_per_round, to_dict, to_yaml
-from common.runs.experiment import PACKAGED_EXPERIMENTS, load_experiment, packaged_note, plan_runs, run_state
+from common.runs.experiment import (
+    PACKAGED_EXPERIMENTS,
+    load_experiment,
+    packaged_experiment,
+    plan_runs,
+    planned_pairs,
+    run_state,
+)
 from common.runs.results import (
     INTERVAL_NOTE,
     PRIVACY_NOTE,
@@ -29,9 +36,11 @@ from common.runs.results import (
     cell_result,
     iqm_interval,
     markdown,
+    progress_line,
     readme_block,
     results_table,
     stats,
+    unfinished_runs,
 )
 from fedora_server.cli import main
 
@@ -266,10 +275,37 @@ def test_a_dp_cell_reports_its_epsilon_at_its_delta_and_a_plain_cell_none():
 
 
 def test_a_later_report_states_the_note_of_the_packaged_experiment_its_runs_came_from():
-    note = load_experiment("fig1-hopper-reduced").note
-    assert note and packaged_note(["fig1-hopper-reduced/fedora", "fig1-hopper-reduced/fed-a"]) == note
-    assert packaged_note(["fig1-hopper-reduced/fedora", "fig5-turtlebot/fedora"]) == ""  # two experiments
-    assert packaged_note(["my-own/fedora"]) == packaged_note(["hopper-fedora"]) == ""  # none packaged
+    planned = packaged_experiment(["fig1-hopper-reduced/fedora", "fig1-hopper-reduced/fed-a"])
+    assert planned is not None and planned.note and planned.note == load_experiment("fig1-hopper-reduced").note
+    assert packaged_experiment(["fig1-hopper-reduced/fedora", "fig5-turtlebot/fedora"]) is None  # two experiments
+    assert packaged_experiment(["my-own/fedora"]) is packaged_experiment(["hopper-fedora"]) is None  # none packaged
+
+
+def test_the_report_of_a_grid_still_running_names_the_planned_runs_it_lacks(tmp_path):
+    experiment = load_experiment("fig7-ablations-reduced")
+    planned = planned_pairs(experiment)
+    assert len(planned) == 18 and planned[:2] == [("fed-a", 0), ("+weighted-actor", 0)]  # seed-major, as planned
+    assert [(run.cell, run.seed) for run in plan_runs(experiment, tmp_path)] == planned
+    runs = finished_runs([60.0, 70.0], {"random": 15.2, "expert": 3238.0})
+    for run in runs:
+        run.config["name"] = "fig7-ablations-reduced/fedora -decay"
+    missing = unfinished_runs(planned, runs)
+    assert "fedora -decay" not in missing and missing["fed-a"] == [0, 1] and len(missing) == 8
+    results = {
+        "title": "t",
+        "command": "c",
+        "made": "now",
+        "cells": [cell_result("fedora -decay", runs)],
+        "planned_runs": 18,
+        "unfinished": missing,
+    }
+    line = progress_line(results)
+    assert line.startswith("Partial: 2 of the 18 runs its experiment file plans are here")
+    assert "fed-a (seeds 0, 1); +weighted-actor (seeds 0, 1);" in line
+    assert line in markdown(results, []) and readme_block(results).startswith(f"`c`\n\n{line}\n\n| cell |")
+    complete = {**results, "unfinished": unfinished_runs(planned[-1:], runs), "planned_runs": 1}
+    assert progress_line(complete) == "" and readme_block(complete).startswith("`c`\n\n| cell |")
+    assert unfinished_runs([("fedora -decay", None)], runs) == {}  # a grid without seeds: any seed answers
 
 
 def test_a_cell_of_runs_normalized_by_different_references_warns():

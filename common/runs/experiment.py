@@ -80,16 +80,16 @@ def experiment_path(name: str | Path) -> Path:
     return packaged_or_path(name, PACKAGED_EXPERIMENTS, "experiment")
 
 
-def packaged_note(run_names: Iterable[str]) -> str:
-    """The note of the packaged experiment the runs were planned from (a grid's run is named EXPERIMENT/CELL),
-    for a report made later by ``fedora report``; "" when they name none, or more than one."""
+def packaged_experiment(run_names: Iterable[str]) -> Experiment | None:
+    """The packaged experiment the runs were planned from (a grid's run is named EXPERIMENT/CELL), for a report
+    made later by ``fedora report``; None when they name none, or more than one."""
     experiments = {str(name).split("/", 1)[0] for name in run_names if "/" in str(name)}
     if len(experiments) != 1:
-        return ""
+        return None
     [name] = experiments
     if not (PACKAGED_EXPERIMENTS / f"{name}.yaml").is_file():
-        return ""
-    return load_experiment(name).note
+        return None
+    return load_experiment(name)
 
 
 def load_experiment(source: str | Path) -> Experiment:
@@ -176,17 +176,12 @@ def plan_runs(
 ) -> list[PlannedRun]:
     """Every (cell, seed) of the experiment as a resolved config and its run directory, seed by seed in grid
     order."""
-    grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
     if seeds:
         _refuse_repeats(list(seeds), f"--seeds {','.join(map(str, seeds))}")
     seed_values = list(seeds) if seeds else experiment.grid.get("seed", [])
     command_line = parse_overrides(list(overrides))
     check_known_fields(command_line, "--set")
-    cells = [
-        (cell_name(variant, chosen), variant_settings, chosen)
-        for variant, variant_settings in experiment.variants
-        for chosen in (dict(zip(grid, point)) for point in itertools.product(*grid.values()))
-    ]
+    cells = _cells(experiment)
     _refuse_shared_directories(experiment, [cell for cell, _, _ in cells], seed_values)
     if only:
         known = sorted(cell for cell, _, _ in cells)
@@ -211,6 +206,23 @@ def plan_runs(
             config = _resolve(experiment, values if seed is None else {**values, "seed": seed})
             runs.append(PlannedRun(cell, config.seed, config, out / "runs" / f"{slug(cell)}__seed{config.seed}"))
     return runs
+
+
+def _cells(experiment: Experiment) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
+    """Every cell: its name, its variant's settings and its point of the grid (the seed aside)."""
+    grid = {field: values for field, values in experiment.grid.items() if field != "seed"}
+    return [
+        (cell_name(variant, chosen), variant_settings, chosen)
+        for variant, variant_settings in experiment.variants
+        for chosen in (dict(zip(grid, point)) for point in itertools.product(*grid.values()))
+    ]
+
+
+def planned_pairs(experiment: Experiment, seeds: Sequence[int] | None = None) -> list[tuple[str, int | None]]:
+    """Every (cell, seed) the experiment plans, in :func:`plan_runs`' order, without resolving a config; the seed
+    is None where the grid names none (each cell then runs once, at its config's seed)."""
+    seed_values = list(seeds) if seeds else experiment.grid.get("seed", [])
+    return [(cell, seed) for seed in seed_values or [None] for cell, _, _ in _cells(experiment)]
 
 
 def _refuse_shared_directories(experiment: Experiment, cells: list[str], seeds: Sequence[int]) -> None:

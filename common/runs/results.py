@@ -151,7 +151,7 @@ def group_cells(runs: list[FinishedRun], warn: Warn = warn_on_stderr) -> dict[st
     named: dict[str, list[FinishedRun]] = {}
     for members in groups.values():
         config = members[0].config
-        name = str(config.get("name", "run")).split("/", 1)[-1]
+        name = planned_cell(members[0])
         same_name = [g[0].config for g in groups.values() if str(g[0].config.get("name")) == str(config.get("name"))]
         if len(same_name) > 1:
             differing = [k for k in config if k not in PER_RUN_FIELDS and any(o.get(k) != config[k] for o in same_name)]
@@ -160,6 +160,25 @@ def group_cells(runs: list[FinishedRun], warn: Warn = warn_on_stderr) -> dict[st
             name += " (" + ", ".join(f"{k}={config[k]}" for k in differing) + ")"
         named[name] = sorted(members, key=lambda r: r.seed)
     return named
+
+
+def planned_cell(run: FinishedRun) -> str:
+    """The cell the run was planned as: its config's name without the experiment (``EXPERIMENT/CELL``)."""
+    return str(run.config.get("name", "run")).split("/", 1)[-1]
+
+
+def unfinished_runs(
+    planned: Sequence[tuple[str, int | None]], runs: Sequence[FinishedRun]
+) -> dict[str, list[int | None]]:
+    """The planned (cell, seed)s that no run with a summary answers, by cell in the plan's order; a seed of None
+    (a grid without seeds) is answered by any run of its cell."""
+    done = {(planned_cell(run), run.seed) for run in runs}
+    done_cells = {cell for cell, _ in done}
+    missing: dict[str, list[int | None]] = {}
+    for cell, seed in planned:
+        if (cell, seed) not in done and not (seed is None and cell in done_cells):
+            missing.setdefault(cell, []).append(seed)
+    return missing
 
 
 def stats(per_seed: dict[int, float]) -> dict[str, Any]:
@@ -291,12 +310,15 @@ def write_report(
     command: str,
     note: str = "",
     order: Sequence[str] = (),
+    planned: Sequence[tuple[str, int | None]] = (),
     warn: Warn = warn_on_stderr,
 ) -> dict[str, Any]:
     """results.json, report.md and the figures for the runs under ``paths``, into ``out``; cells named in
     ``order`` (an experiment's grid order) first, in that order, the rest by algorithm (as ALGORITHMS lists
-    them: FEDORA, its variants, the baselines), then name."""
-    grouped = group_cells(find_runs(paths, warn), warn)
+    them: FEDORA, its variants, the baselines), then name. ``planned``: the (cell, seed)s of the experiment the
+    runs came from, so that a report of a grid still running says which of them it lacks."""
+    runs = find_runs(paths, warn)
+    grouped = group_cells(runs, warn)
     rank = {name: index for index, name in enumerate(order)}
     algorithms = {name: index for index, name in enumerate(ALGORITHMS)}
 
@@ -312,6 +334,8 @@ def write_report(
         "note": note,
         "made": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "cells": cells,
+        "planned_runs": len(planned),
+        "unfinished": unfinished_runs(planned, runs),
     }
     out.mkdir(parents=True, exist_ok=True)
     figures = [
@@ -342,6 +366,8 @@ def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
     lines = [f"# {results['title']}", "", f"Made by `{results['command']}` ({results['made']}).", ""]
     if results.get("note"):
         lines += [results["note"], ""]
+    if progress_line(results):
+        lines += [progress_line(results), ""]
     lines += [results_table(results["cells"]), ""]
     levels = levels_table(results["cells"])
     if levels:
@@ -499,7 +525,28 @@ README_BLOCK = re.compile(r"(<!-- fedora report: (?P<dir>\S+) -->\n)(?P<body>.*?
 
 def readme_block(results: dict[str, Any]) -> str:
     """What a README shows of a report: the command that made it and its table."""
-    return f"`{results['command']}`\n\n{results_table(results['cells'])}\n"
+    progress = progress_line(results)
+    return (
+        f"`{results['command']}`\n\n" + (f"{progress}\n\n" if progress else "") + f"{results_table(results['cells'])}\n"
+    )
+
+
+def progress_line(results: dict[str, Any]) -> str:
+    """Which of the experiment's planned runs the report lacks (a grid still running); "" when none."""
+    missing: dict[str, list[int | None]] = results.get("unfinished") or {}
+    if not missing:
+        return ""
+    planned = int(results["planned_runs"])
+    done = planned - sum(len(seeds) for seeds in missing.values())
+    cells = "; ".join(cell + _seeds_named(seeds) for cell, seeds in missing.items())
+    return f"Partial: {done} of the {planned} runs its experiment file plans are here; not run to the end yet: {cells}."
+
+
+def _seeds_named(seeds: list[int | None]) -> str:
+    known = [str(seed) for seed in seeds if seed is not None]
+    if not known:
+        return ""
+    return f" (seed{'s' if len(known) > 1 else ''} {', '.join(known)})"
 
 
 def update_readme(readme: Path, root: Path) -> list[str]:

@@ -11,9 +11,10 @@ from common.runs.experiment import (
     CONFIRM_RUNS,
     PlannedRun,
     load_experiment,
-    packaged_note,
+    packaged_experiment,
     plan_runs,
     planned_count,
+    planned_pairs,
     run_experiment,
     run_state,
 )
@@ -144,6 +145,7 @@ def experiment_command(args: argparse.Namespace) -> int:
             command,
             experiment.note,
             order=list(dict.fromkeys(run.cell for run in runs)),
+            planned=planned_pairs(experiment, args.seeds),
         )
 
     if args.ray is not None:
@@ -213,7 +215,15 @@ def report_command(args: argparse.Namespace) -> int:
     out = args.out or (args.paths[0] if len(args.paths) == 1 else Path("report"))
     command = "fedora report " + " ".join(map(str, args.paths)) + (f" --out {args.out}" if args.out else "")
     names = [run.config.get("name", "") for run in find_runs(args.paths, warn=lambda line: None)]
-    results = write_report(args.paths, out, args.title or out.resolve().name, command, packaged_note(names))
+    experiment = packaged_experiment(names)
+    results = write_report(
+        args.paths,
+        out,
+        args.title or out.resolve().name,
+        command,
+        experiment.note if experiment else "",
+        planned=planned_pairs(experiment) if experiment else (),
+    )
     print(results_table(results["cells"]))
     print(f"\nreport: {out / 'report.md'}")
     if args.readme is not None:
