@@ -290,7 +290,8 @@ def test_the_report_of_a_grid_still_running_names_the_planned_runs_it_lacks(tmp_
     for run in runs:
         run.config["name"] = "fig7-ablations-reduced/fedora -decay"
     missing = unfinished_runs(planned, runs)
-    assert "fedora -decay" not in missing and missing["fed-a"] == [0, 1] and len(missing) == 8
+    assert [cell["cell"] for cell in missing] == [cell for cell, _ in planned[:9] if cell != "fedora -decay"]
+    assert all(cell["seeds"] == [0, 1] for cell in missing)
     results = {
         "title": "t",
         "command": "c",
@@ -299,13 +300,17 @@ def test_the_report_of_a_grid_still_running_names_the_planned_runs_it_lacks(tmp_
         "planned_runs": 18,
         "unfinished": missing,
     }
+    assert "| fedora -decay | 2 | 2 | 65.0 ± 5.0 |" in results_table(results["cells"])
+    [alone] = finished_runs([60.0], {"random": 15.2, "expert": 3238.0})
+    assert "| alone | 1 | 2 | 60.0 | 60.0 |" in results_table([cell_result("alone", [alone])])  # no ± over one seed
     line = progress_line(results)
     assert line.startswith("Partial: 2 of the 18 runs its experiment file plans are here")
     assert "fed-a (seeds 0, 1); +weighted-actor (seeds 0, 1);" in line
     assert line in markdown(results, []) and readme_block(results).startswith(f"`c`\n\n{line}\n\n| cell |")
+    assert progress_line(json.loads(json.dumps(results, sort_keys=True))) == line  # as results.json keeps it
     complete = {**results, "unfinished": unfinished_runs(planned[-1:], runs), "planned_runs": 1}
     assert progress_line(complete) == "" and readme_block(complete).startswith("`c`\n\n| cell |")
-    assert unfinished_runs([("fedora -decay", None)], runs) == {}  # a grid without seeds: any seed answers
+    assert unfinished_runs([("fedora -decay", None)], runs) == []  # a grid without seeds: any seed answers
 
 
 def test_a_cell_of_runs_normalized_by_different_references_warns():

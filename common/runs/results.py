@@ -167,18 +167,17 @@ def planned_cell(run: FinishedRun) -> str:
     return str(run.config.get("name", "run")).split("/", 1)[-1]
 
 
-def unfinished_runs(
-    planned: Sequence[tuple[str, int | None]], runs: Sequence[FinishedRun]
-) -> dict[str, list[int | None]]:
-    """The planned (cell, seed)s that no run with a summary answers, by cell in the plan's order; a seed of None
-    (a grid without seeds) is answered by any run of its cell."""
+def unfinished_runs(planned: Sequence[tuple[str, int | None]], runs: Sequence[FinishedRun]) -> list[dict[str, Any]]:
+    """The planned (cell, seed)s that no run with a summary answers, a ``{"cell", "seeds"}`` per cell in the
+    plan's order (a list: results.json keeps it so); a seed of None (a grid without seeds) is answered by any run
+    of its cell."""
     done = {(planned_cell(run), run.seed) for run in runs}
     done_cells = {cell for cell, _ in done}
     missing: dict[str, list[int | None]] = {}
     for cell, seed in planned:
         if (cell, seed) not in done and not (seed is None and cell in done_cells):
             missing.setdefault(cell, []).append(seed)
-    return missing
+    return [{"cell": cell, "seeds": seeds} for cell, seeds in missing.items()]
 
 
 def stats(per_seed: dict[int, float]) -> dict[str, Any]:
@@ -533,12 +532,12 @@ def readme_block(results: dict[str, Any]) -> str:
 
 def progress_line(results: dict[str, Any]) -> str:
     """Which of the experiment's planned runs the report lacks (a grid still running); "" when none."""
-    missing: dict[str, list[int | None]] = results.get("unfinished") or {}
+    missing: list[dict[str, Any]] = results.get("unfinished") or []
     if not missing:
         return ""
     planned = int(results["planned_runs"])
-    done = planned - sum(len(seeds) for seeds in missing.values())
-    cells = "; ".join(cell + _seeds_named(seeds) for cell, seeds in missing.items())
+    done = planned - sum(len(cell["seeds"]) for cell in missing)
+    cells = "; ".join(cell["cell"] + _seeds_named(cell["seeds"]) for cell in missing)
     return f"Partial: {done} of the {planned} runs its experiment file plans are here; not run to the end yet: {cells}."
 
 
@@ -573,11 +572,13 @@ def _seeds(cell: dict[str, Any]) -> str:
 
 
 def _pm(values: dict[str, Any], percent: bool = False) -> str:
+    """Mean ± std over seeds; one seed's value alone, since a std over one seed says nothing."""
     if values["mean"] is None or values["std"] is None:
         return "n/a"
-    if percent:
-        return f"{values['mean']:.0%} ± {values['std']:.0%}"
-    return f"{values['mean']:.1f} ± {values['std']:.1f}"
+    number = "{:.0%}" if percent else "{:.1f}"
+    if len(values.get("per_seed", ())) == 1:
+        return number.format(values["mean"])
+    return f"{number.format(values['mean'])} ± {number.format(values['std'])}"
 
 
 def _colour(cell: dict[str, Any], cells: list[dict[str, Any]], index: int) -> str | None:

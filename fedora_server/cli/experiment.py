@@ -216,13 +216,15 @@ def report_command(args: argparse.Namespace) -> int:
     command = "fedora report " + " ".join(map(str, args.paths)) + (f" --out {args.out}" if args.out else "")
     names = [run.config.get("name", "") for run in find_runs(args.paths, warn=lambda line: None)]
     experiment = packaged_experiment(names)
+    planned = planned_pairs(experiment) if experiment else []
     results = write_report(
         args.paths,
         out,
         args.title or out.resolve().name,
         command,
         experiment.note if experiment else "",
-        planned=planned_pairs(experiment) if experiment else (),
+        order=list(dict.fromkeys(cell for cell, _ in planned)),  # the file's order, as `fedora experiment` writes it
+        planned=planned,
     )
     print(results_table(results["cells"]))
     print(f"\nreport: {out / 'report.md'}")
