@@ -374,6 +374,7 @@ def test_the_report_tabulates_weights_and_decay_by_level():
 
     fedora = {
         "name": "fedora",
+        "seeds": [0, 1],
         "weights_by_level": {
             "actor_weight": {"expert": curve(0.25, 0.3, 0.4), "medium": curve(0.25, 0.2, 0.1)},
             "local_decay": {"expert": curve(1.0, 1.0, 0.9), "medium": curve(1.0, 0.8, 0.7)},
@@ -385,6 +386,8 @@ def test_the_report_tabulates_weights_and_decay_by_level():
         "| fedora | expert | 0.250 ± 0.000 (round 1) | 0.400 ± 0.020 (round 3) | 0.900 ± 0.020 (round 3) |",
         "| fedora | medium | 0.250 ± 0.000 (round 1) | 0.100 ± 0.020 (round 3) | 0.700 ± 0.020 (round 3) |",
     ]
+    one_seed = levels_table([{**fedora, "seeds": [0]}])  # a std over one seed says nothing: none is printed
+    assert "| fedora | expert | 0.250 (round 1) | 0.400 (round 3) | 0.900 (round 3) |" in one_seed.splitlines()
     assert levels_table([{"name": "fed-ac"}]) == ""
 
 

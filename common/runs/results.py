@@ -365,8 +365,9 @@ def markdown(results: dict[str, Any], figures: Sequence[str]) -> str:
     lines = [f"# {results['title']}", "", f"Made by `{results['command']}` ({results['made']}).", ""]
     if results.get("note"):
         lines += [results["note"], ""]
-    if progress_line(results):
-        lines += [progress_line(results), ""]
+    progress = progress_line(results)
+    if progress:
+        lines += [progress, ""]
     lines += [results_table(results["cells"]), ""]
     levels = levels_table(results["cells"])
     if levels:
@@ -446,9 +447,9 @@ def levels_table(cells: list[dict[str, Any]]) -> str:
                 [
                     cell["name"],
                     level,
-                    _at(weight, 0),
-                    _at(weight, -1),
-                    _at(decay, -1),
+                    _at(weight, 0, len(cell["seeds"])),
+                    _at(weight, -1, len(cell["seeds"])),
+                    _at(decay, -1, len(cell["seeds"])),
                 ]
             )
     if not rows:
@@ -465,10 +466,12 @@ def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join("| " + " | ".join(row) + " |" for row in [header, ["---"] * len(header), *rows])
 
 
-def _at(curve: dict[str, list[float]] | None, index: int) -> str:
+def _at(curve: dict[str, list[float]] | None, index: int, seeds: int) -> str:
+    """The mean at one round, ± std only over two seeds or more (as `_pm`)."""
     if not curve or not curve["round"]:
         return ""
-    return f"{curve['mean'][index]:.3f} ± {curve['std'][index]:.3f} (round {curve['round'][index]})"
+    spread = f" ± {curve['std'][index]:.3f}" if seeds > 1 else ""
+    return f"{curve['mean'][index]:.3f}{spread} (round {curve['round'][index]})"
 
 
 def _budget(privacy: dict[str, Any] | None) -> str:
