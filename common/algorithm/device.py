@@ -88,6 +88,17 @@ def subnormals_flushed() -> Iterator[bool]:
             torch.set_flush_denormal(False)  # the process default
 
 
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Within it torch computes on ``threads`` CPU threads; after it, on the number it had before."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 class ThreadBudget:
     """How many CPU threads the batched engine's next round should use: the requested number, fewer while other
     processes keep this host's cores busy.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from common.algorithm.device import torch_threads
 from common.data.normalization import StateNormalization
 from common.tasks.base import EpisodeStats, Policy, Task, rollout
 
@@ -13,14 +14,18 @@ def evaluate_actor(
     task: Task, actor: torch.nn.Module, episodes: int, seed: int, normalization: StateNormalization | None = None
 ) -> EpisodeStats:
     """The actor's episodes from the environment's raw observations (normalized first when the run trains on
-    normalized states)."""
+    normalized states), on one CPU thread: a matmul's rounding depends on how many threads share it, and an
+    episode turns a 1e-7 change in an action into another return (the same Hopper policy and seed returned
+    2293.17 at 1 thread and 2292.94 at 2), so the return depends only on the policy and the seed, not on the
+    threads the load left the run (docs/experiments.md)."""
     device = next(actor.parameters()).device
 
     @torch.no_grad()
     def act(observations: np.ndarray, _: list[int]) -> np.ndarray:
         return actor(torch.as_tensor(_inputs(observations, normalization), device=device)).cpu().numpy()
 
-    return rollout(task, act, episodes, seed)
+    with torch_threads(1):
+        return rollout(task, act, episodes, seed)
 
 
 def as_policy(actor: torch.nn.Module, normalization: StateNormalization | None = None) -> Policy:
