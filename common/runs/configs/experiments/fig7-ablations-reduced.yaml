@@ -22,4 +22,6 @@ note: >
   components helps or hurts on this data; the paper's hyper-parameters, at the default precision (bf16 where
   the host computes it natively). The server's weighting is not part of the local objective, so with
   --together 4 the 18 runs train as 6 groups: fed-a with +weighted-actor, +proximal with fedora -decay, fedora
-  with fedora -weighted-actor, and the other three cells' seeds on their own.
+  with fedora -weighted-actor, and the other three cells' seeds on their own. +proximal and fedora -decay are
+  one config reached from the two ends (every component but the decay), so trained together their numbers
+  agree: a check that the two routes set the same flags, not a second result.
