@@ -17,7 +17,7 @@ def evaluate_actor(
     normalized states), on one CPU thread: a matmul's rounding depends on how many threads share it, and an
     episode turns a 1e-7 change in an action into another return (the same Hopper policy and seed returned
     2293.17 at 1 thread and 2292.94 at 2), so the return depends only on the policy and the seed, not on the
-    threads the load left the run (docs/experiments.md)."""
+    threads the load left the run (docs/performance.md, "Threads")."""
     device = next(actor.parameters()).device
 
     @torch.no_grad()
