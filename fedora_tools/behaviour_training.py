@@ -44,6 +44,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from common.algorithm.device import torch_threads
 from common.files import write_json, write_with
 from common.tasks.base import episode_outcomes
 from common.tasks.mujoco import HALFCHEETAH, HOPPER, WALKER2D
@@ -120,12 +121,8 @@ def evaluate_policy(
     """Undiscounted return of ``episodes`` episodes (``act=None``: uniform random actions), stepped in
     lock-step so the actor runs on batches."""
     act = act or load_behaviour_policy(env_id, "random", seed=seed)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small batches: extra threads only spin on a busy machine
-    try:
+    with torch_threads(1):  # small batches: extra threads only spin on a busy machine
         return episode_outcomes(TASKS_BY_ENV[env_id], lambda observations, _: act(observations), episodes, seed)[0]
-    finally:
-        torch.set_num_threads(threads)
 
 
 # ----------------------------------------------------------------------------- the run's files

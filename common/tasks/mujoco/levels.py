@@ -19,9 +19,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from tqdm import tqdm
 
+from common.algorithm.device import torch_threads
 from common.data.formats import (
     DatasetExists,
     Episode,
@@ -115,12 +115,8 @@ def collect_episodes(
     env_id, level = resolve_env_id(env_id), check_level(level)
     if level == "medium-replay":
         return replay_episodes(env_id, seed, behaviours_dir)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # batches of num_envs rows: extra threads only spin, 3x slower on a busy machine
-    try:
+    with torch_threads(1):  # batches of num_envs rows: extra threads only spin, 3x slower on a busy machine
         return _collect(env_id, level, transitions, seed, num_envs, action_noise, behaviours_dir, progress)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def level_action_noise(env_id: str, level: str, action_noise: float | None) -> float:
