@@ -11,6 +11,7 @@ import torch
 from common.algorithm.aggregation import (
     cap_weights,
     client_weights,
+    weight_entropy,
     weighted_average,
 )
 from common.algorithm.learner import LocalLearner, ModelSpec, initial_vectors
@@ -55,6 +56,12 @@ def test_zero_temperature_gives_dataset_size_weights_and_equal_sizes_give_unifor
 def test_large_temperature_concentrates_on_the_best_client():
     weights = client_weights([1.0, 2.0, 1.5], [10, 10, 10], temperature=1e3)
     np.testing.assert_allclose(weights, [0.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_weight_entropy_is_log_n_when_uniform_and_a_plain_zero_when_one_client_holds_it_all():
+    assert weight_entropy(np.full(4, 0.25)) == pytest.approx(np.log(4))
+    concentrated = weight_entropy(client_weights([1e4, 1.0, 2.0], [10, 10, 10], temperature=1.0))
+    assert concentrated == 0.0 and f"{concentrated:.2f}" == "0.00"  # not -0.0, which prints "-0.00"
 
 
 def test_baseline_weightings():

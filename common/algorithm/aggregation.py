@@ -84,7 +84,8 @@ def weighted_average(vectors: Sequence[np.ndarray], weights: np.ndarray) -> np.n
 def weight_entropy(weights: np.ndarray) -> float:
     """Shannon entropy of the weights, in nats: log N when uniform, 0 when one client has it all."""
     positive = weights[weights > 0]
-    return float(-(positive * np.log(positive)).sum())
+    # Where one client holds it all, -(1 * log 1) is -0.0 (printed "-0.00") and rounding can leave a tiny negative.
+    return max(0.0, float(-(positive * np.log(positive)).sum()))
 
 
 def clip_to_median_band(values: ArrayLike, band: float) -> np.ndarray:
