@@ -15,16 +15,14 @@ from collections.abc import Callable
 
 import torch
 
+from common.algorithm.batched import StackedMLP
+
 Forward = Callable[[torch.Tensor, list[torch.Tensor], list[torch.Tensor]], torch.Tensor]
 
 
 def stacked_mlp(x: torch.Tensor, weights: list[torch.Tensor], biases: list[torch.Tensor]) -> torch.Tensor:
-    """StackedMLP.forward's arithmetic: baddbmm and ReLU, layer by layer."""
-    for index, (weight, bias) in enumerate(zip(weights, biases)):
-        x = torch.baddbmm(bias, x, weight)
-        if index < len(weights) - 1:
-            x = x.relu()
-    return x
+    """The batched learner's own ``StackedMLP.forward``, as a function of the tensors for torch.compile."""
+    return StackedMLP(weights, biases).forward(x)
 
 
 def critic(members: int, widths: list[int], seed: int = 0) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
