@@ -1,9 +1,12 @@
-"""This host's matmul rates, the ceiling a local step's arithmetic runs against: one 2048² matmul and a
-[n, 256, 256] batched matmul (a hidden layer of n stacked members), in fp32 and bf16.
+"""This host's matmul rates, the ceiling a local step's arithmetic runs against: one 2048² matmul, a
+[n, 256, 256] batched matmul (a hidden layer of n stacked members), and each layer of the batched learner's
+Hopper-sized twin critic (10 clients' heads as 20 members, a batch of 256, 14 -> 256 -> 256 -> 1), in fp32
+and bf16.
 
     python -m fedora_tools.matmul_rate [--threads 2] [--passes 3]
 
-One JSON line a pass, GFLOP/s by shape and precision."""
+One JSON line a pass, GFLOP/s by shape and precision. The critic's layers are timed as ``StackedMLP`` runs
+them, ``baddbmm`` with the bias broadcast, on operands already in the precision (no autocast cast)."""
 
 from __future__ import annotations
 
@@ -15,31 +18,44 @@ from collections.abc import Callable
 
 import torch
 
+Product = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+HOPPER_CRITIC = {"input": (14, 256), "hidden": (256, 256), "head": (256, 1)}  # (in, out) of each layer
 
-def rate(
-    product: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    shape: tuple[int, ...],
-    dtype: torch.dtype,
-    repeats: int,
-) -> float:
-    """GFLOP/s of ``product`` of two random ``shape`` operands over ``repeats`` calls, after two untimed ones."""
-    a, b = torch.randn(shape, dtype=dtype), torch.randn(shape, dtype=dtype)
-    *members, rows, inner = shape
-    flop = 2 * math.prod(members) * rows * inner * shape[-1]
+
+def product_flop(left: tuple[int, ...], right: tuple[int, ...]) -> int:
+    """2 · members · rows · inner · columns for a (batched) matmul of a ``left`` by a ``right`` operand."""
+    *members, rows, inner = left
+    return 2 * math.prod(members) * rows * inner * right[-1]
+
+
+def rate(product: Product, left: tuple[int, ...], right: tuple[int, ...], dtype: torch.dtype, repeats: int) -> float:
+    """GFLOP/s of ``product`` of random operands over ``repeats`` calls, after two untimed ones."""
+    a, b = torch.randn(left, dtype=dtype), torch.randn(right, dtype=dtype)
     product(a, b)
     product(a, b)
     start = time.perf_counter()
     for _ in range(repeats):
         product(a, b)
-    return flop * repeats / (time.perf_counter() - start) / 1e9
+    return product_flop(left, right) * repeats / (time.perf_counter() - start) / 1e9
 
 
-def rates(members: tuple[int, ...] = (10, 30)) -> dict[str, float]:
+def layer(members: int, out: int, dtype: torch.dtype) -> Product:
+    """One stacked layer as the batched learner runs it: ``baddbmm`` of a [members, 1, out] bias."""
+    bias = torch.randn(members, 1, out, dtype=dtype)
+    return lambda x, weight: torch.baddbmm(bias, x, weight)
+
+
+def rates(members: tuple[int, ...] = (10, 30), critic_members: int = 20, batch: int = 256) -> dict[str, float]:
     measured = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        measured[f"mm 2048x2048 {name}"] = round(rate(torch.mm, (2048, 2048), dtype, 20), 1)
+        measured[f"mm 2048x2048 {name}"] = round(rate(torch.mm, (2048, 2048), (2048, 2048), dtype, 20), 1)
         for n in members:
-            measured[f"bmm [{n},256,256] {name}"] = round(rate(torch.bmm, (n, 256, 256), dtype, 200), 1)
+            shape = (n, 256, 256)
+            measured[f"bmm [{n},256,256] {name}"] = round(rate(torch.bmm, shape, shape, dtype, 200), 1)
+        for layer_name, (fan_in, fan_out) in HOPPER_CRITIC.items():
+            left, right = (critic_members, batch, fan_in), (critic_members, fan_in, fan_out)
+            gflop_per_s = rate(layer(critic_members, fan_out, dtype), left, right, dtype, 200)
+            measured[f"critic {layer_name} {fan_in}->{fan_out} {name}"] = round(gflop_per_s, 1)
     return measured
 
 
