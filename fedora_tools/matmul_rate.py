@@ -6,7 +6,7 @@ and bf16.
     python -m fedora_tools.matmul_rate [--threads 2] [--passes 3]
 
 One JSON line a pass, GFLOP/s by shape and precision. The critic's layers are timed as ``StackedMLP`` runs
-them, ``baddbmm`` with the bias broadcast, on operands already in the precision (no autocast cast)."""
+them (``baddbmm`` with the bias broadcast), on operands already in the precision (no autocast cast)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 
 import torch
+
+from common.algorithm.batched import StackedMLP
 
 Product = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 HOPPER_CRITIC = {"input": (14, 256), "hidden": (256, 256), "head": (256, 1)}  # (in, out) of each layer
@@ -40,9 +42,9 @@ def rate(product: Product, left: tuple[int, ...], right: tuple[int, ...], dtype:
 
 
 def layer(members: int, out: int, dtype: torch.dtype) -> Product:
-    """One stacked layer as the batched learner runs it: ``baddbmm`` of a [members, 1, out] bias."""
+    """One stacked layer, with a [members, 1, out] bias, through the batched learner's own ``StackedMLP``."""
     bias = torch.randn(members, 1, out, dtype=dtype)
-    return lambda x, weight: torch.baddbmm(bias, x, weight)
+    return lambda x, weight: StackedMLP([weight], [bias]).forward(x)
 
 
 def rates(members: tuple[int, ...] = (10, 30), critic_members: int = 20, batch: int = 256) -> dict[str, float]:
