@@ -47,10 +47,12 @@ def layer(members: int, out: int, dtype: torch.dtype) -> Product:
     return lambda x, weight: StackedMLP([weight], [bias]).forward(x)
 
 
-def rates(members: tuple[int, ...] = (10, 30), critic_members: int = 20, batch: int = 256) -> dict[str, float]:
+def rates(
+    members: tuple[int, ...] = (10, 30), critic_members: int = 20, batch: int = 256, square: int = 2048
+) -> dict[str, float]:
     measured = {}
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        measured[f"mm 2048x2048 {name}"] = round(rate(torch.mm, (2048, 2048), (2048, 2048), dtype, 20), 1)
+        measured[f"mm {square}x{square} {name}"] = round(rate(torch.mm, (square,) * 2, (square,) * 2, dtype, 20), 1)
         for n in members:
             shape = (n, 256, 256)
             measured[f"bmm [{n},256,256] {name}"] = round(rate(torch.bmm, shape, shape, dtype, 200), 1)

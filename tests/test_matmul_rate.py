@@ -24,7 +24,7 @@ def test_product_flop_of_a_plain_matmul() -> None:
 
 
 def test_a_pass_names_every_shape_in_both_precisions() -> None:
-    measured = rates(members=(2,), critic_members=2, batch=8)
-    shapes = ["mm 2048x2048", "bmm [2,256,256]", "critic input 14->256", "critic hidden 256->256", "critic head 256->1"]
+    measured = rates(members=(2,), critic_members=2, batch=8, square=16)  # small: bf16 may run emulated here
+    shapes = ["mm 16x16", "bmm [2,256,256]", "critic input 14->256", "critic hidden 256->256", "critic head 256->1"]
     assert sorted(measured) == sorted(f"{shape} {precision}" for shape in shapes for precision in ("fp32", "bf16"))
     assert all(math.isfinite(value) for value in measured.values())
