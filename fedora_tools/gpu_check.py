@@ -53,7 +53,9 @@ def equivalence_test() -> dict[str, object]:
     }
 
 
-def bench(clients: int, precision: str, steps: int, device: str, dataset_size: int = 5000) -> dict[str, object]:
+def bench(
+    clients: int, precision: str, steps: int, device: str, dataset_size: int = HOPPER_DATASET_SIZE
+) -> dict[str, object]:
     result = benchmark_local_update(
         steps=steps,
         clients=clients,
@@ -79,6 +81,39 @@ def table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
+def run_checks(
+    out: Path,
+    device: str,
+    steps: int,
+    bench_clients: tuple[int, ...] = BENCH_CLIENTS,
+    round_clients: int = HOPPER_ROUND_CLIENTS,
+    round_steps: int = HOPPER_LOCAL_STEPS,
+    dataset_size: int = HOPPER_DATASET_SIZE,
+) -> list[dict[str, object]]:
+    """Every check in order, each row appended to OUT/gpu-check.jsonl as it finishes (a run cut short keeps
+    what it measured). The sizes are the check's; a test passes smaller ones."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, object]] = []
+    with (out / "gpu-check.jsonl").open("w") as log:
+
+        def record(row: dict[str, object]) -> None:
+            rows.append(row)
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            print(json.dumps(row), flush=True)
+
+        name = torch.cuda.get_device_name(0) if device.startswith("cuda") else device
+        record({"device": name, "torch": torch.__version__, "cuda": torch.version.cuda})
+        record(equivalence_test())
+        for clients in bench_clients:
+            for precision in PRECISIONS:
+                record(bench(clients, precision, steps, device, dataset_size))
+        for precision in PRECISIONS:
+            row = bench(round_clients, precision, round_steps, device, dataset_size)
+            record({**row, "check": f"Hopper round: {round_clients} of 50 clients x {round_steps} steps"})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="directory for gpu-check.jsonl")
@@ -88,26 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print("no CUDA device: the GPU check needs one", file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, object]] = []
-    log = (args.out / "gpu-check.jsonl").open("w")
-
-    def record(row: dict[str, object]) -> None:
-        rows.append(row)
-        log.write(json.dumps(row) + "\n")
-        log.flush()
-        print(json.dumps(row), flush=True)
-
-    name = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else args.device
-    record({"device": name, "torch": torch.__version__, "cuda": torch.version.cuda})
-    record(equivalence_test())
-    for clients in BENCH_CLIENTS:
-        for precision in PRECISIONS:
-            record(bench(clients, precision, args.steps, args.device))
-    for precision in PRECISIONS:
-        row = bench(HOPPER_ROUND_CLIENTS, precision, HOPPER_LOCAL_STEPS, args.device, HOPPER_DATASET_SIZE)
-        record({**row, "check": f"Hopper round: {HOPPER_ROUND_CLIENTS} of 50 clients x {HOPPER_LOCAL_STEPS} steps"})
-    log.close()
+    rows = run_checks(args.out, args.device, args.steps)
     print(table(rows))
     return 0 if all(row.get("passed", True) for row in rows) else 1
 
